@@ -1,0 +1,83 @@
+"""Configuration enums, the configuration error and frequency validation."""
+
+from __future__ import annotations
+
+import math
+from enum import Enum
+
+
+class ConfigError(ValueError):
+    """An invalid simulator configuration: names the argument and what was expected."""
+
+
+class Dynamics(str, Enum):
+    """Dynamics models (MODELS.md sections 3 and 4)."""
+
+    first_principles = "first_principles"
+    so_rpy = "so_rpy"
+    so_rpy_rotor = "so_rpy_rotor"
+    so_rpy_rotor_drag = "so_rpy_rotor_drag"
+
+
+class Control(str, Enum):
+    """Control modes: which command the user sets (MODELS.md section 6)."""
+
+    state = "state"
+    attitude = "attitude"
+    force_torque = "force_torque"
+    rotor_vel = "rotor_vel"
+
+
+class Integrator(str, Enum):
+    """Numerical integrators (MODELS.md section 5)."""
+
+    euler = "euler"
+    symplectic_euler = "symplectic_euler"
+    rk4 = "rk4"
+
+
+#: Control modes that bypass the Mellinger attitude stage and need rotor-level dynamics.
+ROTOR_LEVEL_CONTROLS = (Control.force_torque, Control.rotor_vel)
+#: Above this rate float32 time steps lose too much precision (the peer draws the same line).
+MAX_FLOAT32_FREQ = 10_000
+
+
+def parse_enum(enum_cls: type[Enum], value: object, argument: str) -> Enum:
+    """Convert a string or enum member to `enum_cls`, or raise ConfigError naming `argument`."""
+    try:
+        return enum_cls(value)
+    except ValueError:
+        options = ", ".join(m.value for m in enum_cls)
+        raise ConfigError(f"{argument}={value!r} is not valid; expected one of: {options}") from None
+
+
+def check_count(value: object, argument: str) -> int:
+    """Validate a positive integer count such as n_worlds or n_drones."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ConfigError(f"{argument} must be an integer >= 1, got {value!r}")
+    return value
+
+
+def check_freq(value: object, argument: str) -> int:
+    """Validate a positive integer frequency in Hz."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ConfigError(f"{argument} must be a positive integer in Hz, got {value!r}")
+    if value <= 0 or int(value) != value:
+        raise ConfigError(f"{argument} must be a positive integer in Hz, got {value!r}")
+    return int(value)
+
+
+def controller_period(freq: int, ctrl_freq: int, argument: str) -> int:
+    """Number of sim steps between two ticks of a controller running at `ctrl_freq` Hz."""
+    if ctrl_freq > freq:
+        raise ConfigError(f"{argument}={ctrl_freq} Hz must not exceed freq={freq} Hz")
+    if freq % ctrl_freq != 0:
+        raise ConfigError(
+            f"{argument}={ctrl_freq} Hz must divide freq={freq} Hz evenly "
+            f"(e.g. {', '.join(str(f) for f in _divisors(freq)[-4:])})"
+        )
+    return freq // ctrl_freq
+
+
+def _divisors(n: int) -> list[int]:
+    return [d for d in range(1, n + 1) if n % d == 0]

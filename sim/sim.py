@@ -1,0 +1,273 @@
+"""The object-oriented front end: `Sim` owns one `SimData` and the compiled step and reset."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from sim import collision
+from sim.config import (
+    MAX_FLOAT32_FREQ,
+    ROTOR_LEVEL_CONTROLS,
+    ConfigError,
+    Control,
+    Dynamics,
+    Integrator,
+    check_count,
+    check_freq,
+    controller_period,
+    parse_enum,
+)
+from sim.params import check_drone, drone_geometry, make_params
+from sim.stages import StageFn, clip_floor, increment_steps, is_due, make_control_stages, make_integrate_stage
+from sim.state import CMD_SIZE, SimData, make_controls, make_core, make_state, make_state_deriv
+from sim.step import ResetStageFn, StepFn, compile_reset, compile_step, make_refresh_deriv
+
+
+class Sim:
+    """Batched Crazyflie simulator: n_worlds independent worlds of n_drones drones each.
+
+    Args:
+        n_worlds: number of independent worlds (batch axis 0).
+        n_drones: drones per world (batch axis 1); they start on a 2-D grid, 1 m apart.
+        drone: parameter set by name, e.g. "cf2x_L250".
+        dynamics: dynamics model (`Dynamics` or its string value).
+        control: control mode; its command setter is the one to use.
+        integrator: numerical integrator.
+        freq: sim step rate [Hz].
+        state_freq: rate of the position controller [Hz].
+        attitude_freq: rate of the attitude controller [Hz].
+        force_torque_freq: rate of the mixer [Hz].
+        device: "cpu" or "gpu".
+        rng_key: seed (int) or JAX key of the sim's one random stream.
+    """
+
+    def __init__(
+        self,
+        n_worlds: int = 1,
+        n_drones: int = 1,
+        drone: str = "cf2x_L250",
+        dynamics: Dynamics | str = Dynamics.first_principles,
+        control: Control | str = Control.state,
+        integrator: Integrator | str = Integrator.euler,
+        freq: int = 500,
+        state_freq: int = 100,
+        attitude_freq: int = 500,
+        force_torque_freq: int = 500,
+        device: str = "cpu",
+        rng_key: int | jax.Array = 0,
+    ):
+        self._n_worlds = check_count(n_worlds, "n_worlds")
+        self._n_drones = check_count(n_drones, "n_drones")
+        self.drone = check_drone(drone)
+        self.dynamics = parse_enum(Dynamics, dynamics, "dynamics")
+        self.control = parse_enum(Control, control, "control")
+        self.integrator = parse_enum(Integrator, integrator, "integrator")
+        if self.control in ROTOR_LEVEL_CONTROLS and self.dynamics != Dynamics.first_principles:
+            raise ConfigError(
+                f"control={self.control.value!r} needs dynamics='first_principles', got {self.dynamics.value!r}"
+            )
+        self._freq = check_freq(freq, "freq")
+        if self._freq > MAX_FLOAT32_FREQ and jnp.zeros(()).dtype != jnp.float64:
+            raise ConfigError(f"freq={self._freq} Hz > {MAX_FLOAT32_FREQ} Hz needs float64 (jax_enable_x64)")
+        self.state_freq = check_freq(state_freq, "state_freq")
+        self.attitude_freq = check_freq(attitude_freq, "attitude_freq")
+        self.force_torque_freq = check_freq(force_torque_freq, "force_torque_freq")
+        for name in ("state_freq", "attitude_freq", "force_torque_freq"):
+            controller_period(self._freq, getattr(self, name), name)
+        try:
+            self.device = jax.devices(device)[0]
+        except RuntimeError as e:
+            raise ConfigError(f"device={device!r} is not available: {e}") from None
+        if not isinstance(rng_key, (int, jax.Array)) or isinstance(rng_key, bool):
+            raise ConfigError(f"rng_key must be an int seed or a JAX key, got {rng_key!r}")
+
+        self.default_data = jax.device_put(self._make_data(rng_key), self.device)
+        self.data = self.default_data
+        self.step_pipeline: dict[str, StageFn] = self._default_step_pipeline()
+        self.reset_pipeline: dict[str, ResetStageFn] = {}
+        self._closed = False
+        self.build_step_fn()
+        self.build_reset_fn()
+
+    # Construction -------------------------------------------------------------------------------
+
+    def _make_data(self, rng_key: int | jax.Array) -> SimData:
+        w, d, dtype = self._n_worlds, self._n_drones, jnp.zeros(()).dtype
+        return SimData(
+            states=make_state(w, d, dtype),
+            states_deriv=make_state_deriv(w, d, dtype),
+            controls=make_controls(self.control, self.dynamics, w, d, dtype),
+            params=make_params(self.drone, self.dynamics, w, d),
+            core=make_core(self._freq, w, d, rng_key),
+        )
+
+    def _default_step_pipeline(self) -> dict[str, StageFn]:
+        stages = make_control_stages(
+            self.control, self.dynamics, self.drone, self._freq, self.state_freq, self.attitude_freq,
+            self.force_torque_freq,
+        )  # fmt: skip
+        stages["integrate"] = make_integrate_stage(self.dynamics, self.integrator, self._freq)
+        stages["clip_floor"] = clip_floor
+        stages["increment_steps"] = increment_steps
+        return stages
+
+    def build_step_fn(self) -> StepFn:
+        """Compose `step_pipeline` into the pure, jitted `(data, n_steps) -> data` used by `step`."""
+        self._step = compile_step(tuple(self.step_pipeline.values()), make_refresh_deriv(self.dynamics))
+        return self._step
+
+    def build_reset_fn(self) -> Any:  # noqa: ANN401
+        """Compose `reset_pipeline` into the pure, jitted `(data, default_data, mask) -> data`."""
+        self._reset = compile_reset(tuple(self.reset_pipeline.values()))
+        return self._reset
+
+    # Properties ---------------------------------------------------------------------------------
+
+    @property
+    def n_worlds(self) -> int:
+        """Number of worlds."""
+        return self._n_worlds
+
+    @property
+    def n_drones(self) -> int:
+        """Drones per world."""
+        return self._n_drones
+
+    @property
+    def freq(self) -> int:
+        """Sim step rate [Hz]."""
+        return self._freq
+
+    @property
+    def control_freq(self) -> int:
+        """Rate [Hz] at which the command of the active control mode is consumed."""
+        return {
+            Control.state: self.state_freq,
+            Control.attitude: self.attitude_freq,
+            Control.force_torque: self.force_torque_freq,
+            Control.rotor_vel: self._freq,
+        }[self.control]
+
+    @property
+    def controllable(self) -> jax.Array:
+        """(n_worlds,) bool: worlds whose entry controller takes a new command at the next step."""
+        if self.control == Control.rotor_vel:
+            return jnp.ones(self._n_worlds, bool)
+        ctrl = getattr(self.data.controls, self.control.value)
+        period = self._freq // self.control_freq
+        return is_due(self.data.core.steps, ctrl.steps, period)[:, 0]
+
+    @property
+    def time(self) -> jax.Array:
+        """(n_worlds,) sim time since each world's last reset [s]."""
+        return self.data.core.steps[:, 0] / self._freq
+
+    # Stepping -----------------------------------------------------------------------------------
+
+    def step(self, n_steps: int = 1) -> None:
+        """Advance every world by `n_steps` sim steps of 1/freq s."""
+        self._check_open()
+        if isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
+            raise ValueError(f"n_steps must be an integer >= 1, got {n_steps!r}")
+        self.data = self._step(self.data, n_steps=int(n_steps))
+
+    def reset(self, mask: jax.Array | np.ndarray | None = None) -> None:
+        """Return the worlds selected by the (n_worlds,) bool `mask` (all when None) to their defaults."""
+        self._check_open()
+        self.data = self._reset(self.data, self.default_data, self._world_mask(mask))
+
+    def seed(self, seed: int) -> None:
+        """Restart the sim's random stream from `seed`."""
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+            raise ValueError(f"seed must be an integer, got {seed!r}")
+        key = jax.device_put(jax.random.key(int(seed)), self.device)
+        self.data = self.data.replace(core=self.data.core.replace(rng_key=key))
+        self.default_data = self.default_data.replace(core=self.default_data.core.replace(rng_key=key))
+
+    def _world_mask(self, mask: jax.Array | np.ndarray | None) -> jax.Array:
+        if mask is None:
+            return jnp.ones(self._n_worlds, bool)
+        arr = np.asarray(mask) if not isinstance(mask, jax.Array) else mask
+        if arr.shape != (self._n_worlds,) or arr.dtype != bool:
+            raise ValueError(f"mask must be a bool array of shape ({self._n_worlds},), got {arr.dtype} {arr.shape}")
+        return jnp.asarray(arr)
+
+    # Commands -----------------------------------------------------------------------------------
+
+    def state_control(self, cmd: jax.Array | np.ndarray) -> None:
+        """Stage a state command (n_worlds, n_drones, 13):
+        [x, y, z m, vx, vy, vz m/s, ax, ay, az m/s^2, yaw rad, roll_rate, pitch_rate, yaw_rate rad/s]."""
+        self._stage(Control.state, cmd)
+
+    def attitude_control(self, cmd: jax.Array | np.ndarray) -> None:
+        """Stage an attitude command (n_worlds, n_drones, 4): [roll, pitch, yaw rad, collective thrust N]."""
+        self._stage(Control.attitude, cmd)
+
+    def force_torque_control(self, cmd: jax.Array | np.ndarray) -> None:
+        """Stage a force/torque command (n_worlds, n_drones, 4): [collective thrust N, tx, ty, tz N m body]."""
+        self._stage(Control.force_torque, cmd)
+
+    def rotor_vel_control(self, cmd: jax.Array | np.ndarray) -> None:
+        """Set rotor speeds (n_worlds, n_drones, 4) [RPM]; clipped to the motor range at the next step."""
+        self._stage(Control.rotor_vel, cmd)
+
+    def _stage(self, mode: Control, cmd: jax.Array | np.ndarray) -> None:
+        self._check_open()
+        if self.control != mode:
+            raise ConfigError(
+                f"{mode.value}_control() needs control='{mode.value}', this sim uses control='{self.control.value}'; "
+                f"use {self.control.value}_control()"
+            )
+        expected = (self._n_worlds, self._n_drones, CMD_SIZE[mode])
+        shape = tuple(getattr(cmd, "shape", np.shape(cmd)))
+        if shape != expected:
+            raise ValueError(f"cmd for {mode.value}_control must have shape {expected}, got {shape}")
+        dtype = self.data.states.pos.dtype
+        if isinstance(cmd, jax.Array):
+            cmd = cmd.astype(dtype)
+        else:
+            arr = np.asarray(cmd)
+            if not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
+                raise ValueError(f"cmd for {mode.value}_control must be numeric, got dtype {arr.dtype}")
+            cmd = jax.device_put(arr.astype(dtype), self.device)
+        ctrl = getattr(self.data.controls, mode.value)
+        controls = self.data.controls.replace(**{mode.value: ctrl.replace(staged_cmd=cmd)})
+        self.data = self.data.replace(controls=controls)
+
+    # Contacts -----------------------------------------------------------------------------------
+
+    def contacts(self, body: str | None = None) -> jax.Array:
+        """Contact flags of the drones' collision spheres with the floor and with each other.
+
+        Args:
+            body: None for one flag per world (any contact), "drones" for a (n_worlds, n_drones)
+                array, or "drone:i" for drone i's (n_worlds,) flags.
+        """
+        self._check_open()
+        geom = drone_geometry(self.drone)
+        radius = geom["collision_sphere_radius"]
+        centers = collision.sphere_centers(
+            self.data.states.pos, self.data.states.quat, jnp.asarray(geom["collision_sphere_center"], self.data.states.pos.dtype)
+        )
+        flags = collision.floor_contact(centers, radius) | collision.drone_contact(centers, radius)
+        if body is None:
+            return jnp.any(flags, axis=-1)
+        if body == "drones":
+            return flags
+        if isinstance(body, str) and body.startswith("drone:") and body[6:].isdigit() and int(body[6:]) < self._n_drones:
+            return flags[:, int(body[6:])]
+        raise ValueError(f"body={body!r} is unknown; expected None, 'drones' or 'drone:i' with i < {self._n_drones}")
+
+    # Lifetime -----------------------------------------------------------------------------------
+
+    def close(self) -> None:
+        """Release resources; the sim cannot be stepped afterwards."""
+        self._closed = True
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise RuntimeError("this Sim was closed; create a new one")

@@ -1,0 +1,186 @@
+"""The simulator's data: one frozen pytree `SimData` whose arrays are shaped (n_worlds, n_drones, ...)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from sim.config import Control, Dynamics
+from sim.params import SimParams
+from sim.structs import pytree_dataclass, static_field
+
+#: Length of each control mode's command vector.
+CMD_SIZE = {Control.state: 13, Control.attitude: 4, Control.force_torque: 4, Control.rotor_vel: 4}
+
+
+@pytree_dataclass
+class SimState:
+    """Kinematic state of every drone."""
+
+    pos: jax.Array  # (W, D, 3) world frame [m]
+    quat: jax.Array  # (W, D, 4) body-to-world, scalar-last [qx, qy, qz, qw]
+    vel: jax.Array  # (W, D, 3) world frame [m/s]
+    ang_vel: jax.Array  # (W, D, 3) body frame [rad/s]
+    rotor_vel: jax.Array  # (W, D, 4) rotor speeds [RPM]; so_rpy_rotor*: collective thrust [N]
+    force: jax.Array  # (W, D, 3) external disturbance force, world frame [N]
+    torque: jax.Array  # (W, D, 3) external disturbance torque, world frame [N m]
+
+
+@pytree_dataclass
+class SimStateDeriv:
+    """Time derivative of the state at the current state and committed commands."""
+
+    vel: jax.Array  # (W, D, 3) dpos/dt, world frame [m/s]
+    ang_vel: jax.Array  # (W, D, 3) body rate that rotates the quaternion [rad/s]
+    acc: jax.Array  # (W, D, 3) dvel/dt, world frame [m/s^2]
+    ang_acc: jax.Array  # (W, D, 3) dang_vel/dt, body frame [rad/s^2]
+    rotor_acc: jax.Array  # (W, D, 4) drotor_vel/dt [RPM/s] (so_rpy_rotor*: [N/s])
+
+
+@pytree_dataclass
+class StateControl:
+    """Mellinger position stage: full-state setpoint -> attitude setpoint."""
+
+    staged_cmd: jax.Array  # (W, D, 13) [x,y,z, vx,vy,vz, ax,ay,az, yaw, wx,wy,wz] in m, m/s, m/s^2, rad, rad/s
+    cmd: jax.Array  # (W, D, 13) committed at the last tick
+    steps: jax.Array  # (W, 1) int32 sim step of the last tick, -1 after reset
+    pos_err_i: jax.Array  # (W, D, 3) integral of the position error [m s]
+
+
+@pytree_dataclass
+class AttitudeControl:
+    """Mellinger attitude stage: [roll, pitch, yaw rad, collective thrust N] -> thrust and torques."""
+
+    staged_cmd: jax.Array  # (W, D, 4)
+    cmd: jax.Array  # (W, D, 4) committed at the last tick
+    steps: jax.Array  # (W, 1) int32 sim step of the last tick, -1 after reset
+    ang_vel_des: jax.Array  # (W, D, 3) body-rate feed-forward from the state stage [rad/s]
+    r_int_error: jax.Array  # (W, D, 3) integral of the rotation error [s]
+    prev_ang_vel: jax.Array  # (W, D, 3) body rate at the last tick [rad/s]
+    prev_ang_vel_des: jax.Array  # (W, D, 3) rate setpoint at the last tick [rad/s]
+
+
+@pytree_dataclass
+class ForceTorqueControl:
+    """Mixer stage: [collective thrust N, body torques N m] -> rotor speeds."""
+
+    staged_cmd: jax.Array  # (W, D, 4)
+    cmd: jax.Array  # (W, D, 4) committed at the last tick
+    steps: jax.Array  # (W, 1) int32 sim step of the last tick, -1 after reset
+
+
+@pytree_dataclass
+class RotorVelControl:
+    """Rotor-speed command [RPM], applied at every step without staging delay."""
+
+    staged_cmd: jax.Array  # (W, D, 4) [RPM]
+    cmd: jax.Array  # (W, D, 4) [RPM] after clipping to the motor range
+
+
+@pytree_dataclass
+class SimControls:
+    """Controller memories of the stages the configuration uses; unused stages are None."""
+
+    state: StateControl | None = None
+    attitude: AttitudeControl | None = None
+    force_torque: ForceTorqueControl | None = None
+    rotor_vel: RotorVelControl | None = None
+
+
+@pytree_dataclass
+class SimCore:
+    """Bookkeeping shared by all stages."""
+
+    steps: jax.Array  # (W, 1) int32 sim steps since the last reset of each world
+    rng_key: jax.Array  # () the one PRNG key of the sim, split where randomness is drawn
+    mjx_synced: jax.Array  # () bool, False once the drones moved since poses were copied to MJX
+    freq: int = static_field()  # sim step rate [Hz]
+    n_worlds: int = static_field()
+    n_drones: int = static_field()
+
+
+@pytree_dataclass
+class SimData:
+    """Everything the step reads and writes; batch axes are (n_worlds, n_drones) throughout."""
+
+    states: SimState
+    states_deriv: SimStateDeriv
+    controls: SimControls
+    params: SimParams
+    core: SimCore
+
+
+def grid_positions(n_drones: int, spacing: float = 1.0) -> np.ndarray:
+    """Start positions (n_drones, 3) on a 2-D grid in the z = 0 plane, nearest to the origin first."""
+    side = int(np.ceil(np.sqrt(n_drones))) + 1
+    ij = np.stack(np.meshgrid(np.arange(-side, side + 1), np.arange(-side, side + 1)), -1).reshape(-1, 2)
+    order = np.lexsort((ij[:, 1], ij[:, 0], np.hypot(ij[:, 0], ij[:, 1])))  # stable tie-break: x, y
+    xy = ij[order[:n_drones]] * spacing
+    return np.concatenate([xy, np.zeros((n_drones, 1))], axis=-1)
+
+
+def make_state(n_worlds: int, n_drones: int, dtype: jnp.dtype) -> SimState:
+    """Default state: drones on the start grid, level, at rest, rotors stopped."""
+    zeros3 = jnp.zeros((n_worlds, n_drones, 3), dtype)
+    pos = jnp.broadcast_to(jnp.asarray(grid_positions(n_drones), dtype), (n_worlds, n_drones, 3))
+    quat = jnp.zeros((n_worlds, n_drones, 4), dtype).at[..., 3].set(1.0)
+    return SimState(
+        pos=pos,
+        quat=quat,
+        vel=zeros3,
+        ang_vel=zeros3,
+        rotor_vel=jnp.zeros((n_worlds, n_drones, 4), dtype),
+        force=zeros3,
+        torque=zeros3,
+    )
+
+
+def make_state_deriv(n_worlds: int, n_drones: int, dtype: jnp.dtype) -> SimStateDeriv:
+    """All-zero state derivative."""
+    zeros3 = jnp.zeros((n_worlds, n_drones, 3), dtype)
+    return SimStateDeriv(zeros3, zeros3, zeros3, zeros3, jnp.zeros((n_worlds, n_drones, 4), dtype))
+
+
+def used_stages(control: Control, dynamics: Dynamics) -> tuple[Control, ...]:
+    """Controller stages a configuration runs, from the user's command down to the dynamics input."""
+    if dynamics != Dynamics.first_principles:
+        return (Control.state, Control.attitude) if control == Control.state else (Control.attitude,)
+    chain = (Control.state, Control.attitude, Control.force_torque, Control.rotor_vel)
+    return chain[chain.index(control) :]
+
+
+def make_controls(control: Control, dynamics: Dynamics, n_worlds: int, n_drones: int, dtype: jnp.dtype) -> SimControls:
+    """Controller memories for the stages `control` and `dynamics` use, all cleared."""
+    stages = used_stages(control, dynamics)
+
+    def z(k: int) -> jax.Array:
+        return jnp.zeros((n_worlds, n_drones, k), dtype)
+
+    never = jnp.full((n_worlds, 1), -1, jnp.int32)
+    out = {}
+    if Control.state in stages:
+        out["state"] = StateControl(staged_cmd=z(13), cmd=z(13), steps=never, pos_err_i=z(3))
+    if Control.attitude in stages:
+        out["attitude"] = AttitudeControl(
+            staged_cmd=z(4), cmd=z(4), steps=never, ang_vel_des=z(3), r_int_error=z(3),
+            prev_ang_vel=z(3), prev_ang_vel_des=z(3),
+        )  # fmt: skip
+    if Control.force_torque in stages:
+        out["force_torque"] = ForceTorqueControl(staged_cmd=z(4), cmd=z(4), steps=never)
+    if Control.rotor_vel in stages:
+        out["rotor_vel"] = RotorVelControl(staged_cmd=z(4), cmd=z(4))
+    return SimControls(**out)
+
+
+def make_core(freq: int, n_worlds: int, n_drones: int, rng_key: int | jax.Array) -> SimCore:
+    """Step counters at zero, the PRNG key, and a stale MJX flag."""
+    key = jax.random.key(rng_key) if isinstance(rng_key, int) else rng_key
+    return SimCore(
+        steps=jnp.zeros((n_worlds, 1), jnp.int32),
+        rng_key=key,
+        mjx_synced=jnp.array(False),
+        freq=freq,
+        n_worlds=n_worlds,
+        n_drones=n_drones,
+    )

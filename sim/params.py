@@ -38,7 +38,7 @@ def controller_table() -> dict[str, Any]:
 
 def available_drones() -> tuple[str, ...]:
     """Names of the drones that have parameter sets."""
-    return tuple(drone_table()["drones"])
+    return tuple(drone_table()["drone"])
 
 
 def check_drone(drone: object) -> str:

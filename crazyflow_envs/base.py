@@ -1,0 +1,253 @@
+"""`DroneVecEnv`: one batched Gymnasium `VectorEnv` over the simulator, shared by every task."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import gymnasium
+import jax
+import jax.numpy as jnp
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode
+from gymnasium.vector.utils import batch_space
+
+from crazyflow_envs import core
+from crazyflow_envs.actions import ACTION_SIZE, ActionScale
+from crazyflow_envs.tasks.task import Task, base_obs_space
+from sim import Control, Dynamics, Sim
+from sim import randomize as sim_randomize
+
+_RANDOMIZERS = {
+    "mass": sim_randomize.randomize_mass,
+    "inertia": sim_randomize.randomize_inertia,
+    "motor_coef": sim_randomize.randomize_motor_coef,
+}
+_AUTORESET = {m.value: m for m in AutoresetMode}
+
+
+class DroneVecEnv(gymnasium.vector.VectorEnv):
+    """Batched single-drone env: `num_envs` worlds stepped together in one jitted call.
+
+    Subclasses pick the task; every argument below is shared by all tasks.
+
+    Args:
+        task: the task's static settings (a `Task`).
+        num_envs: number of parallel envs (sim worlds).
+        freq: env step (control) rate [Hz]; must divide `sim_freq`.
+        sim_freq: sim step rate [Hz].
+        drone: drone parameter set, e.g. "cf2x_L250".
+        dynamics: dynamics model of the sim.
+        control: what the action commands: "attitude" (default), "state", "force_torque" or "rotor_vel".
+        integrator: sim integrator.
+        max_episode_time: episode length before truncation [s].
+        autoreset_mode: "NextStep" (default), "SameStep" or "Disabled" (or `AutoresetMode`).
+        action_scale: `ActionScale` mapping actions in [-1, 1] to commands.
+        reward_weights: overrides of the task's reward-term weights {term: weight}.
+        randomize_params: per-episode physical-parameter randomisation, e.g. {"mass": (0.9, 1.1)}
+            (keys: mass, inertia, motor_coef; values: scale ranges).
+        jax_outputs: return JAX arrays instead of NumPy (for JAX-native training).
+        device: "cpu" or "gpu".
+        render_mode: None or "rgb_array".
+        **ranges: overrides of the task's reset ranges (see the task's env card).
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": ["rgb_array"], "render_fps": 50}
+
+    def __init__(
+        self,
+        task: Task,
+        num_envs: int = 1,
+        *,
+        freq: int = 50,
+        sim_freq: int = 500,
+        drone: str = "cf2x_L250",
+        dynamics: Dynamics | str = Dynamics.so_rpy,
+        control: Control | str = Control.attitude,
+        integrator: str = "euler",
+        max_episode_time: float = 5.0,
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+        action_scale: ActionScale | None = None,
+        reward_weights: dict[str, float] | None = None,
+        randomize_params: dict[str, tuple[float, float]] | None = None,
+        jax_outputs: bool = False,
+        device: str = "cpu",
+        render_mode: str | None = None,
+        **ranges: Any,
+    ):
+        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        if isinstance(freq, bool) or not isinstance(freq, (int, np.integer)) or freq <= 0 or sim_freq % freq:
+            raise ValueError(f"freq must be a positive integer dividing sim_freq={sim_freq}, got {freq!r}")
+        if not (isinstance(max_episode_time, (int, float)) and np.isfinite(max_episode_time) and max_episode_time > 0):
+            raise ValueError(f"max_episode_time must be a positive number of seconds, got {max_episode_time!r}")
+        mode = autoreset_mode.value if isinstance(autoreset_mode, AutoresetMode) else autoreset_mode
+        if mode not in _AUTORESET:
+            raise ValueError(f"autoreset_mode must be one of {list(_AUTORESET)}, got {autoreset_mode!r}")
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+        self.num_envs = int(num_envs)
+        self.freq = int(freq)
+        self.n_substeps = int(sim_freq) // self.freq
+        self.render_mode = render_mode
+        self.jax_outputs = bool(jax_outputs)
+        self.metadata = {**self.metadata, "autoreset_mode": _AUTORESET[mode], "render_fps": self.freq}
+
+        max_steps = int(round(max_episode_time * self.freq))
+        task = dataclasses.replace(task, env_freq=self.freq, max_episode_steps=max_steps)
+        attitude_freq = sim_freq if Dynamics(dynamics) == Dynamics.first_principles else self.freq
+        self.sim = Sim(
+            n_worlds=self.num_envs, n_drones=1, drone=drone, dynamics=dynamics, control=control,
+            integrator=integrator, freq=sim_freq, state_freq=min(self.freq, 100) if control == "state" else 100,
+            attitude_freq=attitude_freq, device=device,
+        )  # fmt: skip
+        self._add_randomizers(randomize_params or {})
+        self.cfg = core.EnvConfig(
+            task=task,
+            control=self.sim.control,
+            dynamics=self.sim.dynamics,
+            n_substeps=self.n_substeps,
+            max_episode_steps=max_steps,
+            autoreset_mode=mode,
+            action_scale=action_scale or ActionScale(),
+            weights=tuple(self._weights(task, reward_weights).items()),
+            sim_step=self.sim.build_step_fn(),
+            sim_reset=self.sim.build_reset_fn(),
+        )
+        self._ranges = self._validated_ranges(task.default_ranges(), ranges, "constructor argument")
+        self.single_observation_space = spaces.Dict(base_obs_space() | task.extra_obs_space())
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.single_action_space = spaces.Box(-1.0, 1.0, (ACTION_SIZE,), np.float32)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self._step_fn = core.compiled_step(self.cfg)
+        self._reset_fn = core.compiled_reset(self.cfg)
+        self._state: core.EnvState | None = None
+        self._closed = False
+
+    # Configuration helpers -------------------------------------------------------------------
+
+    def _add_randomizers(self, randomize_params: dict[str, tuple[float, float]]) -> None:
+        for name, bounds in randomize_params.items():
+            if name not in _RANDOMIZERS:
+                raise ValueError(f"randomize_params: unknown key {name!r}; expected one of {sorted(_RANDOMIZERS)}")
+            if name == "motor_coef" and self.sim.dynamics != Dynamics.first_principles:
+                raise ValueError("randomize_params['motor_coef'] needs dynamics='first_principles'")
+            low, high = bounds
+            self.sim.reset_pipeline[f"randomize_{name}"] = _RANDOMIZERS[name](low, high)
+
+    @staticmethod
+    def _weights(task: Task, overrides: dict[str, float] | None) -> dict[str, float]:
+        weights = dict(task.weights)
+        for k, v in (overrides or {}).items():
+            if k not in weights:
+                raise ValueError(f"reward_weights: unknown term {k!r}; expected one of {sorted(weights)}")
+            if not np.isfinite(v):
+                raise ValueError(f"reward_weights[{k!r}] must be finite, got {v!r}")
+            weights[k] = float(v)
+        return weights
+
+    def _validated_ranges(self, current: dict, overrides: dict, what: str) -> dict[str, jax.Array]:
+        out = {k: np.asarray(v, np.float64) for k, v in current.items()}
+        for k, v in overrides.items():
+            if k not in out:
+                raise ValueError(f"unknown {what} {k!r}; expected one of {sorted(out)}")
+            arr = np.asarray(v, np.float64)
+            try:
+                arr = np.broadcast_to(arr, out[k].shape).copy()
+            except ValueError:
+                raise ValueError(f"{what} {k!r} must have shape {out[k].shape}, got {arr.shape}") from None
+            if not np.all(np.isfinite(arr)):
+                raise ValueError(f"{what} {k!r} must be finite, got {arr}")
+            out[k] = arr
+        for k in out:
+            if k.endswith("_min") and k[:-4] + "_max" in out and np.any(out[k] > out[k[:-4] + "_max"]):
+                raise ValueError(f"{what}: {k}={out[k]} exceeds {k[:-4]}_max={out[k[:-4] + '_max']}")
+        dtype = self.sim.data.states.pos.dtype
+        return {k: jnp.asarray(v, dtype) for k, v in out.items()}
+
+    # Gymnasium API ------------------------------------------------------------------------------
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict]:
+        """Reset all envs (or those in `options["reset_mask"]`); other option keys set reset ranges."""
+        self._check_open()
+        options = dict(options or {})
+        mask = options.pop("reset_mask", None)
+        if seed is not None:
+            if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+                raise ValueError(f"seed must be an integer or None, got {seed!r}")
+            self._np_random, self._np_random_seed = gymnasium.utils.seeding.np_random(int(seed))
+        if options:
+            current = {k: np.asarray(v) for k, v in self._ranges.items()}
+            self._ranges = self._validated_ranges(current, options, "reset option")
+        if self._state is None or seed is not None:
+            sim_seed = int(seed) if seed is not None else int(self.np_random.integers(2**31))
+            self.sim.seed(sim_seed)
+            self._state = core.init_state(self.cfg, self.sim.data, self._ranges)
+            mask = None
+        self._state = self._state.replace(ranges=self._ranges)
+        self._state, obs = self._reset_fn(self._state, self.sim.default_data, self._reset_mask(mask))
+        self.sim.data = self._state.sim
+        return self._out(obs), {}
+
+    def _reset_mask(self, mask: Any) -> jax.Array:  # noqa: ANN401
+        if mask is None:
+            return jnp.ones(self.num_envs, bool)
+        arr = np.asarray(mask)
+        if arr.shape != (self.num_envs,) or arr.dtype != bool:
+            raise ValueError(f"options['reset_mask'] must be a bool array of shape ({self.num_envs},), got {arr.dtype} {arr.shape}")
+        return jnp.asarray(arr)
+
+    def step(self, actions: Any) -> tuple[Any, Any, Any, Any, dict]:  # noqa: ANN401
+        """Step every env with `actions` (num_envs, 4) in [-1, 1]; out-of-range values are clipped,
+        non-finite entries replaced by 0 (hover) and flagged in `info["action_nonfinite"]`."""
+        self._check_open()
+        if self._state is None:
+            raise RuntimeError("call reset() before step()")
+        self._state, (obs, reward, terminated, truncated, info) = self._step_fn(
+            self._state, self.sim.default_data, self._check_actions(actions)
+        )
+        self.sim.data = self._state.sim
+        return self._out(obs), self._out(reward), self._out(terminated), self._out(truncated), self._out(info)
+
+    def _check_actions(self, actions: Any) -> jax.Array:  # noqa: ANN401
+        expected = (self.num_envs, ACTION_SIZE)
+        if isinstance(actions, jax.Array):
+            arr = actions
+        else:
+            arr = np.asarray(actions)
+            if arr.dtype == object or not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
+                raise ValueError(f"actions must be a numeric array of shape {expected}, got dtype {arr.dtype}")
+        if tuple(arr.shape) != expected:
+            raise ValueError(f"actions must have shape {expected}, got {tuple(arr.shape)}")
+        return jnp.asarray(arr, self._state.prev_action.dtype)
+
+    def _out(self, tree: Any) -> Any:  # noqa: ANN401
+        return tree if self.jax_outputs else jax.device_get(tree)
+
+    def render(self) -> np.ndarray | None:
+        """RGB image of world 0 (render_mode="rgb_array")."""
+        self._check_open()
+        if self.render_mode is None:
+            return None
+        return self.sim.render(mode="rgb_array", world=0)
+
+    def close(self, **kwargs: Any) -> None:
+        """Release the sim; the env cannot be used afterwards."""
+        if not self._closed:
+            self.sim.close()
+            self._closed = True
+            self._state = None
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise RuntimeError("this env was closed; create a new one")
+
+    # Functional access -------------------------------------------------------------------------
+
+    @property
+    def state(self) -> core.EnvState:
+        """The current env state pytree (for functional use)."""
+        if self._state is None:
+            raise RuntimeError("call reset() first")
+        return self._state

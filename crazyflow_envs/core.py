@@ -1,0 +1,175 @@
+"""The env as pure functions over an `EnvState` pytree: reset, step with autoreset, observe.
+
+`DroneVecEnv` (base.py) wraps these for Gymnasium; the JAX-native trainer calls them directly
+inside its own jitted loop. All functions take a hashable `EnvConfig` as their first argument,
+which `jax.jit` treats as static.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+
+from crazyflow_envs.actions import ACTION_SIZE, ActionScale, action_to_command, stage_command
+from crazyflow_envs.tasks.task import Ranges, Task, TaskState, base_obs_space, is_finite
+from sim import Control, Dynamics
+from sim.state import SimData
+from sim.structs import pytree_dataclass
+
+NEXT_STEP, SAME_STEP, DISABLED = "NextStep", "SameStep", "Disabled"
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """Static settings of an env; hashable, so a second env of the same config reuses compiled code."""
+
+    task: Task
+    control: Control
+    dynamics: Dynamics
+    n_substeps: int
+    max_episode_steps: int
+    autoreset_mode: str
+    action_scale: ActionScale
+    weights: tuple[tuple[str, float], ...]
+    sim_step: Callable[[SimData, int], SimData]
+    sim_reset: Callable[[SimData, SimData, jax.Array], SimData]
+
+
+@pytree_dataclass
+class EnvState:
+    """Everything that changes while an env runs."""
+
+    sim: SimData
+    task: TaskState
+    ranges: Ranges  # randomisation ranges, arrays so that new ranges do not recompile
+    steps: jax.Array  # (W,) int32 env steps since the last reset
+    prev_action: jax.Array  # (W, 4) action of the previous step, zeros after reset
+    done: jax.Array  # (W,) bool, episode ended at the last step (NEXT_STEP resets it at the next)
+
+
+def observe(cfg: EnvConfig, state: EnvState) -> dict[str, jax.Array]:
+    """Observation dict of every world, float32."""
+    s = state.sim.states
+    obs = {"pos": s.pos[:, 0], "quat": s.quat[:, 0], "vel": s.vel[:, 0], "ang_vel": s.ang_vel[:, 0]}
+    obs |= cfg.task.observe(state.sim, state.task, state.steps)
+    limits = base_obs_space() | cfg.task.extra_obs_space()
+    return {k: jnp.clip(v, limits[k].low, limits[k].high).astype(jnp.float32) for k, v in obs.items()}
+
+
+def _select(mask: jax.Array, new: Any, old: Any) -> Any:  # noqa: ANN401
+    """Per-world select over pytrees whose leaves all have the world axis first."""
+    return jax.tree.map(lambda n, o: jnp.where(mask.reshape(mask.shape + (1,) * (n.ndim - 1)), n, o), new, old)
+
+
+def reset_worlds(cfg: EnvConfig, state: EnvState, default_sim: SimData, mask: jax.Array) -> EnvState:
+    """Start a new episode in the masked worlds; every other world is left exactly as it was."""
+    sim = cfg.sim_reset(state.sim, default_sim, mask)
+    key, sub = jax.random.split(sim.core.rng_key)
+    sim = sim.replace(core=sim.core.replace(rng_key=key))
+    new_sim, new_task = cfg.task.reset(sub, sim, state.task, state.ranges)
+    sim = sim.replace(states=_select(mask, new_sim.states, sim.states))
+    return state.replace(
+        sim=sim,
+        task=_select(mask, new_task, state.task),
+        steps=jnp.where(mask, 0, state.steps),
+        prev_action=jnp.where(mask[:, None], 0.0, state.prev_action),
+        done=jnp.where(mask, False, state.done),
+    )
+
+
+def sanitize_action(action: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Clip to [-1, 1]; non-finite entries become 0 (hover). Returns (action, (W,) non-finite flag)."""
+    bad = ~jnp.isfinite(action)
+    return jnp.clip(jnp.where(bad, 0.0, action), -1.0, 1.0), jnp.any(bad, axis=-1)
+
+
+def physics_step(cfg: EnvConfig, state: EnvState, action: jax.Array) -> EnvState:
+    """Apply `action` (W, 4) and advance the sim by one env step (n_substeps sim steps)."""
+    cmd = action_to_command(action[:, None, :], state.sim, cfg.control, cfg.dynamics, cfg.action_scale)
+    sim = cfg.sim_step(stage_command(state.sim, cmd, cfg.control), cfg.n_substeps)
+    return state.replace(sim=sim, steps=state.steps + 1, prev_action=action)
+
+
+def evaluate(cfg: EnvConfig, prev: EnvState, state: EnvState, action: jax.Array) -> tuple[EnvState, dict[str, Any]]:
+    """Termination, truncation, reward terms and success of a stepped state."""
+    task = cfg.task.update(state.sim, state.task, state.steps)
+    state = state.replace(task=task)
+    crash = cfg.task.crashed(prev.sim, state.sim, task)
+    finished = cfg.task.finished(state.sim, task)
+    terminated = crash | finished
+    truncated = (state.steps >= cfg.max_episode_steps) & ~terminated
+    diverged = ~is_finite(state.sim)
+    terms = cfg.task.reward_terms(prev.sim, state.sim, task, action, prev.prev_action, crash)
+    # A diverged world's terms are NaN; it gets the crash penalty only.
+    terms = {k: jnp.where(diverged, v if k == "crash" else 0.0, v) for k, v in terms.items()}
+    weights = dict(cfg.weights)
+    reward = sum(weights.get(k, 0.0) * v for k, v in terms.items())
+    success = cfg.task.success(state.sim, task, state.steps, terminated | truncated)
+    info = {"is_success": success, "reward_terms": terms, "crashed": crash, "diverged": diverged}
+    return state, {"terminated": terminated, "truncated": truncated, "reward": reward, "info": info}
+
+
+def step(cfg: EnvConfig, state: EnvState, default_sim: SimData, action: jax.Array) -> tuple[EnvState, tuple]:
+    """One env step with the configured autoreset; returns (state, (obs, reward, term, trunc, info)).
+
+    NEXT_STEP: worlds that ended at the previous step are reset instead of stepped; they return
+    the reset observation, reward 0 and no termination. SAME_STEP: worlds that end now are reset
+    at once; their last observation and info are returned under `final_obs` / `final_info`.
+    Rewards are always computed on the stepped state, never on a freshly reset one.
+    """
+    action, nonfinite = sanitize_action(action.astype(state.prev_action.dtype))
+    stepped, out = evaluate(cfg, state, physics_step(cfg, state, action), action)
+    info = out["info"] | {"action_nonfinite": nonfinite}
+    ended = out["terminated"] | out["truncated"]
+    # A world that diverged carries NaNs in its sim state: reset it in every mode so it can never
+    # leak into observations or the next update.
+    if cfg.autoreset_mode == NEXT_STEP:
+        was_done = state.done
+        new = reset_worlds(cfg, stepped, default_sim, was_done | info["diverged"])
+        new = new.replace(done=ended & ~was_done)
+        reward = jnp.where(was_done, 0.0, out["reward"])
+        terminated, truncated = out["terminated"] & ~was_done, out["truncated"] & ~was_done
+        info = jax.tree.map(lambda x: jnp.where(was_done.reshape((-1,) + (1,) * (x.ndim - 1)), jnp.zeros_like(x), x), info)
+        return new, (observe(cfg, new), reward, terminated, truncated, info)
+    if cfg.autoreset_mode == SAME_STEP:
+        final_obs = {k: jnp.nan_to_num(v) for k, v in observe(cfg, stepped).items()}
+        new = reset_worlds(cfg, stepped, default_sim, ended | info["diverged"])
+        info = info | {"final_obs": final_obs, "_final_obs": ended, "final_info": dict(info), "_final_info": ended}
+        return new, (observe(cfg, new), out["reward"], out["terminated"], out["truncated"], info)
+    new = reset_worlds(cfg, stepped, default_sim, info["diverged"])
+    new = new.replace(done=ended)
+    return new, (observe(cfg, new), out["reward"], out["terminated"], out["truncated"], info)
+
+
+@functools.cache
+def compiled_step(cfg: EnvConfig) -> Callable:
+    """Jitted `step` for `cfg` (cached, so envs of one configuration share it)."""
+    return jax.jit(functools.partial(step, cfg))
+
+
+@functools.cache
+def compiled_reset(cfg: EnvConfig) -> Callable:
+    """Jitted `(state, default_sim, mask) -> (state, obs)` for `cfg`."""
+
+    def reset(state: EnvState, default_sim: SimData, mask: jax.Array) -> tuple[EnvState, dict]:
+        state = reset_worlds(cfg, state, default_sim, mask)
+        return state, observe(cfg, state)
+
+    return jax.jit(reset)
+
+
+def init_state(cfg: EnvConfig, sim: SimData, ranges: Ranges) -> EnvState:
+    """Env state of a fresh sim before the first reset."""
+    w = sim.core.n_worlds
+    return EnvState(
+        sim=sim,
+        task=cfg.task.init_state(w),
+        ranges=ranges,
+        steps=jnp.zeros(w, jnp.int32),
+        prev_action=jnp.zeros((w, ACTION_SIZE), sim.states.pos.dtype),
+        done=jnp.zeros(w, bool),
+    )

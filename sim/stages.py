@@ -42,9 +42,10 @@ def _where(due: jax.Array, new: jax.Array, old: jax.Array) -> jax.Array:
 @functools.cache
 def make_state_stage(drone: str, freq: int, state_freq: int) -> StageFn:
     """Mellinger position stage at `state_freq` Hz, writing the attitude stage's staged command."""
-    period, gains = freq // state_freq, load_mellinger_params(drone)
+    period = freq // state_freq
 
     def state_stage(data: SimData) -> SimData:
+        gains = load_mellinger_params(drone)  # looked up at trace time: float32 or float64 gains
         ctrl, att = data.controls.state, data.controls.attitude
         due = is_due(data.core.steps, ctrl.steps, period)
 
@@ -68,9 +69,10 @@ def make_state_stage(drone: str, freq: int, state_freq: int) -> StageFn:
 @functools.cache
 def make_attitude_stage(drone: str, freq: int, attitude_freq: int) -> StageFn:
     """Mellinger attitude stage at `attitude_freq` Hz, writing the mixer's staged command."""
-    period, gains = freq // attitude_freq, load_mellinger_params(drone)
+    period = freq // attitude_freq
 
     def attitude_stage(data: SimData) -> SimData:
+        gains = load_mellinger_params(drone)  # looked up at trace time: float32 or float64 gains
         ctrl, ft = data.controls.attitude, data.controls.force_torque
         due = is_due(data.core.steps, ctrl.steps, period)
 
@@ -119,9 +121,10 @@ def make_attitude_commit_stage(freq: int, attitude_freq: int) -> StageFn:
 @functools.cache
 def make_force_torque_stage(drone: str, freq: int, force_torque_freq: int) -> StageFn:
     """Mixer stage at `force_torque_freq` Hz: thrust and torques -> staged rotor speeds [RPM]."""
-    period, gains = freq // force_torque_freq, load_mellinger_params(drone)
+    period = freq // force_torque_freq
 
     def force_torque_stage(data: SimData) -> SimData:
+        gains = load_mellinger_params(drone)  # looked up at trace time: float32 or float64 gains
         ctrl, rotor = data.controls.force_torque, data.controls.rotor_vel
         due = is_due(data.core.steps, ctrl.steps, period)
 

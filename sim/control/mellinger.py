@@ -45,13 +45,21 @@ class MellingerParams:
     att_integral_limit: np.ndarray  # (3,) [s]
 
 
-@functools.cache
 def load_mellinger_params(drone: str) -> MellingerParams:
-    """Mellinger gains of `drone` from `controllers.toml` (cached: one object per drone)."""
+    """Mellinger gains of `drone` from `controllers.toml`, in the current default float precision.
+
+    One cached object per drone and precision: JAX caches constants captured from NumPy arrays
+    across `jax.enable_x64` contexts, so float32 and float64 traces must not share arrays.
+    """
+    return _load_mellinger_params(drone, bool(jax.config.jax_enable_x64))
+
+
+@functools.cache
+def _load_mellinger_params(drone: str, x64: bool) -> MellingerParams:
     check_drone(drone)
     core = controller_table()["mellinger"][drone]
     pos, att = core["state2attitude"], core["attitude2force_torque"]
-    arr = functools.partial(np.asarray, dtype=np.float64)
+    arr = functools.partial(np.asarray, dtype=np.float64 if x64 else np.float32)
     return MellingerParams(
         mass=float(core["mass"]),
         thrust_scale=float(core["mass_thrust"] * 4 * core["thrust_max"] / core["pwm_max"]),

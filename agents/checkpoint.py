@@ -1,0 +1,95 @@
+"""Run-folder layout: where models, normaliser statistics and checkpoints live, and how to load them.
+
+    RUN/config.yaml                   resolved configuration
+    RUN/model.zip, vecnormalize.pkl   final model and observation statistics
+    RUN/checkpoints/model_<N>_steps.zip, model_vecnormalize_<N>_steps.pkl
+    RUN/evaluations.json, summary.json, learning_curve.png, tb/, eval.rrd
+"""
+
+from __future__ import annotations
+
+import pickle
+import re
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+CHECKPOINT_PREFIX = "model"
+_STEPS = re.compile(rf"{CHECKPOINT_PREFIX}_(\d+)_steps\.zip$")
+
+
+def latest_checkpoint(run_dir: Path) -> Path | None:
+    """The checkpoint with the most steps in `run_dir/checkpoints`, else `run_dir/model.zip`, else None."""
+    ckpts = sorted(
+        ((int(m.group(1)), p) for p in (run_dir / "checkpoints").glob("*.zip") if (m := _STEPS.search(p.name))),
+        key=lambda t: t[0],
+    )
+    if ckpts:
+        return ckpts[-1][1]
+    final = run_dir / "model.zip"
+    return final if final.exists() else None
+
+
+def vecnormalize_path(model_path: Path) -> Path:
+    """Normaliser statistics saved next to a model or checkpoint."""
+    m = _STEPS.search(model_path.name)
+    if m:
+        return model_path.with_name(f"{CHECKPOINT_PREFIX}_vecnormalize_{m.group(1)}_steps.pkl")
+    return model_path.with_name("vecnormalize.pkl")
+
+
+def resolve_checkpoint(path: str) -> tuple[Path, Path]:
+    """(model file, run folder) for a run folder or a checkpoint file; clear errors when missing."""
+    p = Path(path).expanduser()
+    if p.is_dir():
+        ckpt = latest_checkpoint(p)
+        if ckpt is None:
+            raise ValueError(f"run folder {path!r} has no checkpoint (checkpoints/*.zip) or model.zip")
+        run_dir = p
+    elif p.is_file():
+        ckpt = p
+        run_dir = p.parent.parent if p.parent.name == "checkpoints" else p.parent
+    else:
+        raise ValueError(f"checkpoint {path!r} does not exist")
+    return ckpt, run_dir
+
+
+def load_settings(run_dir: Path) -> dict[str, Any]:
+    """The resolved configuration saved in a run folder."""
+    cfg_path = run_dir / "config.yaml"
+    if not cfg_path.exists():
+        raise ValueError(f"run folder {str(run_dir)!r} has no config.yaml")
+    try:
+        return yaml.safe_load(cfg_path.read_text())
+    except yaml.YAMLError as e:
+        raise ValueError(f"{cfg_path} is not valid YAML: {e}") from None
+
+
+def load_obs_rms(path: Path) -> Any | None:  # noqa: ANN401
+    """Observation running mean/std saved with a model, or None when the run did not normalise."""
+    if not path.exists():
+        return None
+    try:
+        with path.open("rb") as f:
+            return pickle.load(f).obs_rms
+    except Exception as e:  # a truncated pickle raises any of several errors
+        raise ValueError(f"normaliser statistics {str(path)!r} could not be loaded ({type(e).__name__}: {e})") from None
+
+
+def load_run_policy(run_dir: str | None, checkpoint: str | None = None) -> tuple[Any, dict[str, Any]]:  # noqa: ANN401
+    """A deterministic policy and the run's settings, from a run folder or a checkpoint file."""
+    from agents.evaluate import sb3_policy
+    from agents.factory import load_algorithm
+
+    ckpt, folder = resolve_checkpoint(checkpoint or run_dir)  # type: ignore[arg-type]
+    if run_dir is not None:
+        folder = Path(run_dir)
+    settings = load_settings(folder)
+    name = settings["agent"]["name"]
+    if name in ("ppo_jax", "apg"):
+        from agents.jax_policy import load_jax_policy
+
+        return load_jax_policy(ckpt), settings
+    model = load_algorithm(name, str(ckpt))
+    return sb3_policy(model, load_obs_rms(vecnormalize_path(ckpt))), settings

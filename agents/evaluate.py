@@ -1,0 +1,91 @@
+"""Evaluate a policy over N episodes run as one batch; `python -m agents.evaluate run_dir=PATH`."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from agents.vec_env import make_sb3_vec_env
+
+Policy = Callable[[np.ndarray], np.ndarray]
+
+
+def evaluate_policy(
+    policy: Policy, env_id: str, n_episodes: int, seed: int, env_kwargs: dict[str, Any] | None = None,
+    max_steps: int | None = None,
+) -> dict[str, float]:  # fmt: skip
+    """Success rate, mean return and mean length of the first episode of `n_episodes` parallel envs.
+
+    Args:
+        policy: maps a batch of flat observations (n, obs_dim) to actions (n, 4).
+        env_id: registered env id.
+        n_episodes: number of episodes (= parallel envs).
+        seed: seed of the evaluation envs; use one the training never saw.
+        env_kwargs: env keyword arguments (as in training).
+        max_steps: step cap (default: the env's episode length + 1).
+    """
+    env = make_sb3_vec_env(env_id, n_episodes, seed=seed, **(env_kwargs or {}))
+    cap = max_steps or env.env.cfg.max_episode_steps + 1
+    obs = env.reset()
+    returns, lengths = np.zeros(n_episodes), np.zeros(n_episodes, int)
+    finished, success = np.zeros(n_episodes, bool), np.zeros(n_episodes, bool)
+    for _ in range(cap):
+        obs, reward, dones, infos = env.step(policy(obs))
+        returns += np.where(finished, 0.0, reward)
+        lengths += ~finished
+        new = dones & ~finished
+        for i in np.flatnonzero(new):
+            success[i] = infos[i]["is_success"]
+        finished |= dones
+        if finished.all():
+            break
+    env.close()
+    return {
+        "success_rate": float(success.mean()),
+        "mean_return": float(returns.mean()),
+        "mean_length": float(lengths.mean()),
+        "episodes": int(n_episodes),
+    }
+
+
+def sb3_policy(model: Any, obs_rms: Any | None = None) -> Policy:  # noqa: ANN401
+    """Deterministic policy of an SB3 model, normalising observations with saved statistics."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    def policy(obs: np.ndarray) -> np.ndarray:
+        if obs_rms is not None:
+            obs = VecNormalize.normalize_obs(obs_rms, obs)  # type: ignore[arg-type]
+        action, _ = model.predict(obs, deterministic=True)
+        return action
+
+    return policy
+
+
+def main(argv: list[str]) -> int:
+    """CLI: run_dir=PATH [checkpoint=FILE] [episodes=N] [seed=S]."""
+    from agents.checkpoint import load_run_policy
+
+    args = dict(a.split("=", 1) for a in argv if "=" in a)
+    bad = [a for a in argv if "=" not in a] + sorted(set(args) - {"run_dir", "checkpoint", "episodes", "seed"})
+    if bad or not ({"run_dir", "checkpoint"} & set(args)):
+        print("usage: python -m agents.evaluate run_dir=PATH [checkpoint=FILE] [episodes=N] [seed=S]", file=sys.stderr)
+        return 2
+    try:
+        policy, settings = load_run_policy(args.get("run_dir"), args.get("checkpoint"))
+        result = evaluate_policy(
+            policy, settings["env"]["id"], int(args.get("episodes", 100)), int(args.get("seed", 2**20)),
+            settings["env"].get("kwargs") or {},
+        )  # fmt: skip
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(json.dumps(result | {"env": settings["env"]["id"], "agent": settings["agent"]["name"]}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

@@ -1,0 +1,27 @@
+"""Learning-curve figure of a run: evaluation return and success rate against env steps."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")  # headless: the figure goes to a file
+import matplotlib.pyplot as plt  # noqa: E402
+
+
+def plot_learning_curve(history: list[dict[str, Any]], path: Path, title: str) -> None:
+    """Write a two-panel PNG (mean return, success rate) of the evaluation history."""
+    steps = [h["env_steps"] for h in history]
+    fig, (ax_ret, ax_succ) = plt.subplots(1, 2, figsize=(10, 3.8))
+    ax_ret.plot(steps, [h["mean_return"] for h in history], marker="o")
+    ax_ret.set(xlabel="env steps", ylabel="mean evaluation return", title="return")
+    ax_succ.plot(steps, [h["success_rate"] for h in history], marker="o", color="tab:green")
+    ax_succ.set(xlabel="env steps", ylabel="success rate", ylim=(-0.02, 1.02), title="success")
+    for ax in (ax_ret, ax_succ):
+        ax.grid(alpha=0.3)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

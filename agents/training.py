@@ -1,0 +1,107 @@
+"""Train with Stable-Baselines3 into a run folder: env, model, callbacks, checkpoints, summary."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
+from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+
+from agents.callbacks import EvalSuccessCallback
+from agents.checkpoint import CHECKPOINT_PREFIX, resolve_checkpoint, vecnormalize_path
+from agents.config import TrainSettings
+from agents.factory import check_algorithm_kwargs, load_algorithm, make_algorithm
+from agents.plots import plot_learning_curve
+from agents.vec_env import make_sb3_vec_env
+
+
+def _make_env(settings: TrainSettings, resume_stats: Path | None) -> VecNormalize | VecMonitor:
+    env_cfg = settings.env
+    venv = VecMonitor(make_sb3_vec_env(env_cfg.id, env_cfg.num_envs, seed=settings.seed, **env_cfg.kwargs))
+    if not (env_cfg.norm_obs or env_cfg.norm_reward):
+        return venv
+    if resume_stats is not None and resume_stats.exists():
+        try:
+            venv = VecNormalize.load(str(resume_stats), venv)
+        except Exception as e:  # a truncated pickle raises any of several errors
+            raise ValueError(f"normaliser statistics {str(resume_stats)!r} could not be loaded ({e})") from None
+        venv.training = True
+        return venv
+    gamma = settings.agent.kwargs.get("gamma", 0.99)
+    return VecNormalize(venv, norm_obs=env_cfg.norm_obs, norm_reward=env_cfg.norm_reward, gamma=gamma)
+
+
+def _previous_history(run_dir: Path) -> list[dict[str, Any]]:
+    path = run_dir / "evaluations.json"
+    return json.loads(path.read_text()) if path.exists() else []
+
+
+def train_sb3(settings: TrainSettings, run_dir: Path) -> dict[str, Any]:
+    """Train, evaluating and checkpointing on the way; returns the run summary (also summary.json)."""
+    check_algorithm_kwargs(settings.agent)
+    if settings.torch_threads:
+        torch.set_num_threads(settings.torch_threads)
+    t0 = time.perf_counter()
+    resume_ckpt, history = None, []
+    if settings.resume:
+        resume_ckpt, resume_dir = resolve_checkpoint(settings.resume)
+        history = [h for h in _previous_history(resume_dir)]
+    env = _make_env(settings, vecnormalize_path(resume_ckpt) if resume_ckpt else None)
+    if resume_ckpt is not None:
+        model = load_algorithm(settings.agent.name, str(resume_ckpt), env=env)
+        model.tensorboard_log = str(run_dir / "tb")
+        history = [h for h in history if h["env_steps"] <= model.num_timesteps]
+    else:
+        model = make_algorithm(settings.agent, env, settings.seed, tensorboard_log=str(run_dir / "tb"))
+
+    evaluator = EvalSuccessCallback(
+        settings.env.id, settings.env.kwargs, settings.eval_every, settings.eval_episodes, settings.seed,
+        settings.success_threshold, run_dir / "evaluations.json", history,
+    )  # fmt: skip
+    checkpoints = CheckpointCallback(
+        save_freq=max(1, settings.checkpoint_every // settings.env.num_envs),
+        save_path=str(run_dir / "checkpoints"),
+        name_prefix=CHECKPOINT_PREFIX,
+        save_vecnormalize=True,
+    )
+    remaining = settings.agent.total_timesteps - model.num_timesteps
+    if remaining > 0:
+        model.learn(
+            total_timesteps=remaining,
+            callback=CallbackList([evaluator, checkpoints]),
+            progress_bar=True,
+            reset_num_timesteps=resume_ckpt is None,
+            tb_log_name="run",
+        )
+    if not evaluator.history or evaluator.history[-1]["env_steps"] != model.num_timesteps:
+        evaluator.evaluate()
+    model.save(run_dir / "model.zip")
+    if isinstance(env, VecNormalize):
+        env.save(str(run_dir / "vecnormalize.pkl"))
+    env.close()
+
+    final = evaluator.history[-1]
+    summary = {
+        "success_rate": final["success_rate"],
+        "mean_return": final["mean_return"],
+        "env_steps": int(model.num_timesteps),
+        "wall_s": (history[-1]["wall_s"] if history else 0.0) + time.perf_counter() - t0,
+        "seed": settings.seed,
+        "env": settings.env.id,
+        "agent": settings.agent.name,
+        "reached_threshold": final["success_rate"] >= settings.success_threshold,
+        "resumed_from": str(resume_ckpt) if resume_ckpt else None,
+    }
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
+    plot_learning_curve(evaluator.history, run_dir / "learning_curve.png", f"{settings.env.id} / {settings.agent.name}")
+    return summary
+
+
+def settings_dict(settings: TrainSettings) -> dict[str, Any]:
+    """Plain-dict form of the settings (for config.yaml)."""
+    return dataclasses.asdict(settings)

@@ -1,0 +1,16 @@
+defaults:
+  - agent_schema
+name: td3
+total_timesteps: 1000000
+learning_rate: 0.0003
+net_arch: [256, 256]
+activation: relu
+log_std_init: -1.0
+kwargs:
+  buffer_size: 1000000
+  batch_size: 1024
+  gamma: 0.99
+  tau: 0.005
+  train_freq: 1
+  gradient_steps: 8
+  learning_starts: 10000

@@ -1,0 +1,6 @@
+defaults:
+  - env_schema
+name: figure_eight
+id: DroneFigureEightTrajectory-v0
+num_envs: 512
+kwargs: {}

@@ -1,0 +1,6 @@
+defaults:
+  - env_schema
+name: landing
+id: DroneLanding-v0
+num_envs: 512
+kwargs: {}

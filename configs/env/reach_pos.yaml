@@ -1,0 +1,6 @@
+defaults:
+  - env_schema
+name: reach_pos
+id: DroneReachPos-v0
+num_envs: 512
+kwargs: {}

@@ -1,0 +1,6 @@
+defaults:
+  - env_schema
+name: reach_vel
+id: DroneReachVel-v0
+num_envs: 512
+kwargs: {}

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sim import collision
 from sim.config import (
     MAX_FLOAT32_FREQ,
     ROTOR_LEVEL_CONTROLS,
@@ -21,10 +20,16 @@ from sim.config import (
     controller_period,
     parse_enum,
 )
-from sim.params import check_drone, drone_geometry, make_params
+from sim.params import check_drone, make_params
 from sim.stages import StageFn, clip_floor, increment_steps, is_due, make_control_stages, make_integrate_stage
 from sim.state import CMD_SIZE, SimData, make_controls, make_core, make_state, make_state_deriv
 from sim.step import ResetStageFn, StepFn, compile_reset, compile_step, make_refresh_deriv
+
+if TYPE_CHECKING:
+    import mujoco
+    from mujoco import mjx
+
+    from sim.mjx_scene import SceneHost
 
 
 class Sim:
@@ -90,6 +95,7 @@ class Sim:
         self.step_pipeline: dict[str, StageFn] = self._default_step_pipeline()
         self.reset_pipeline: dict[str, ResetStageFn] = {}
         self._closed = False
+        self._scene: SceneHost | None = None  # MuJoCo scene, built on first use (sim/mjx_scene.py)
         self.build_step_fn()
         self.build_reset_fn()
 
@@ -238,34 +244,102 @@ class Sim:
         controls = self.data.controls.replace(**{mode.value: ctrl.replace(staged_cmd=cmd)})
         self.data = self.data.replace(controls=controls)
 
-    # Contacts -----------------------------------------------------------------------------------
+    # Scene, contacts, rendering (sim/scene.py, sim/mjx_scene.py, sim/render.py) ----------------
+
+    def _get_scene(self) -> SceneHost:
+        if self._scene is None:
+            from sim.mjx_scene import SceneHost
+
+            self._scene = SceneHost(self.drone, self._n_drones, self._freq, self.device)
+        return self._scene
+
+    @property
+    def spec(self) -> mujoco.MjSpec:
+        """The editable MuJoCo scene; after changing it call `build_mjx()` (then `build_reset_fn()`)."""
+        return self._get_scene().spec
+
+    @property
+    def mj_model(self) -> mujoco.MjModel:
+        """The compiled MuJoCo model of `spec` (compiled on first use)."""
+        return self._get_scene().get().mj_model
+
+    @property
+    def mjx_model(self) -> mjx.Model:
+        """The MJX model of `spec` (compiled on first use)."""
+        return self._get_scene().get().mjx_model
+
+    @property
+    def mjx_data(self) -> mjx.Data:
+        """Batched MJX data (n_worlds, ...) posed like `data`; poses are copied only when stale."""
+        d, self.data = self._get_scene().mjx_data(self.data)
+        return d
+
+    def build_mjx(self) -> None:
+        """Compile `spec` again, e.g. after attaching obstacles; renderers and cached queries are rebuilt."""
+        self._check_open()
+        self._get_scene().build()
 
     def contacts(self, body: str | None = None) -> jax.Array:
-        """Contact flags of the drones' collision spheres with the floor and with each other.
+        """Contact flags (signed distance < 0) of collision geoms: drone-floor, drone-drone, drone-obstacle.
 
         Args:
             body: None for one flag per world (any contact), "drones" for a (n_worlds, n_drones)
-                array, or "drone:i" for drone i's (n_worlds,) flags.
+                array, or the name of a scene body for its (n_worlds,) flags: "drone:i", an
+                obstacle attached through `spec`, or "world" (the floor and other static geoms).
+
         """
         self._check_open()
-        geom = drone_geometry(self.drone)
-        radius = geom["collision_sphere_radius"]
-        centers = collision.sphere_centers(
-            self.data.states.pos, self.data.states.quat, jnp.asarray(geom["collision_sphere_center"], self.data.states.pos.dtype)
-        )
-        flags = collision.floor_contact(centers, radius) | collision.drone_contact(centers, radius)
+        from sim import mjx_scene
+
+        pos, quat = self.data.states.pos, self.data.states.quat
+        drone_idx = int(body[6:]) if isinstance(body, str) and body[:6] == "drone:" and body[6:].isdigit() else None
+        simple = body is None or body == "drones" or (drone_idx is not None and drone_idx < self._n_drones)
+        scene = self._scene.compiled if self._scene is not None else None
+        if simple and (scene is None or scene.analytic):  # no obstacles: the analytic checks are exact
+            flags = mjx_scene.analytic_drone_contacts(self.drone, pos, quat)
+            return jnp.any(flags, axis=-1) if body is None else flags if body == "drones" else flags[:, drone_idx]
+        import mujoco
+
+        scene = self._get_scene().get()
+        touching = scene.contact_dist(self.mjx_data) < 0  # (W, C)
         if body is None:
-            return jnp.any(flags, axis=-1)
+            return jnp.any(touching, axis=-1)
         if body == "drones":
-            return flags
-        if isinstance(body, str) and body.startswith("drone:") and body[6:].isdigit() and int(body[6:]) < self._n_drones:
-            return flags[:, int(body[6:])]
-        raise ValueError(f"body={body!r} is unknown; expected None, 'drones' or 'drone:i' with i < {self._n_drones}")
+            return jnp.any(touching[:, :, None] & scene.body_contact_matrix(scene.drone_body_ids)[None], axis=1)
+        body_id = mujoco.mj_name2id(scene.mj_model, mujoco.mjtObj.mjOBJ_BODY, body) if isinstance(body, str) else -1
+        if body_id < 0:
+            names = [scene.mj_model.body(i).name for i in range(scene.mj_model.nbody)]
+            raise ValueError(f"body={body!r} is unknown; expected None, 'drones' or one of {names}")
+        return jnp.any(touching & scene.body_contact_matrix(np.array([body_id]))[:, 0], axis=-1)
+
+    def render(
+        self, mode: str = "human", width: int = 640, height: int = 480, camera: int | str = -1, world: int = 0
+    ) -> np.ndarray | tuple[np.ndarray, np.ndarray] | None:
+        """Render world `world` through MuJoCo's renderer.
+
+        Modes: "human" (viewer window, returns None), "rgb_array" ((height, width, 3) uint8),
+        "depth_array" ((height, width) float32 depth [m]) or "rgbd_tuple" (both). `camera` is a
+        camera name ("fpv_cam:i", "track_cam:i", "global_cam") or id; -1 is MuJoCo's free camera.
+        """
+        if self._closed:
+            raise ValueError("render() was called after close(); create a new Sim to render")
+        if isinstance(world, bool) or not isinstance(world, (int, np.integer)) or not 0 <= world < self._n_worlds:
+            raise ValueError(f"world must be an integer in [0, {self._n_worlds}), got {world!r}")
+        host = self._get_scene()
+        if host.renderer is None:
+            from sim.render import SceneRenderer
+
+            scene = host.get()
+            host.renderer = SceneRenderer(scene.mj_model, scene.drone_mocap_ids)
+        host.renderer.set_poses(np.asarray(self.data.states.pos[world]), np.asarray(self.data.states.quat[world]))
+        return host.renderer.render(mode, width, height, camera)
 
     # Lifetime -----------------------------------------------------------------------------------
 
     def close(self) -> None:
-        """Release resources; the sim cannot be stepped afterwards."""
+        """Release resources (renderers, viewer); the sim cannot be stepped or rendered afterwards."""
+        if self._scene is not None:
+            self._scene.close()
         self._closed = True
 
     def _check_open(self) -> None:

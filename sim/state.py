@@ -25,6 +25,7 @@ class SimState:
     rotor_vel: jax.Array  # (W, D, 4) rotor speeds [RPM]; so_rpy_rotor*: collective thrust [N]
     force: jax.Array  # (W, D, 3) external disturbance force, world frame [N]
     torque: jax.Array  # (W, D, 3) external disturbance torque, world frame [N m]
+    crashed: jax.Array | None = None  # (W, D) bool, sticky contact flag; only with sim.mjx_scene.enable_crash_detection
 
 
 @pytree_dataclass

@@ -93,7 +93,7 @@ def box_sim(n_worlds: int = 2) -> Sim:
         "</worldbody></mujoco>"
     )
     frame = sim.spec.worldbody.add_frame()
-    body = frame.attach_body(box_spec.body("cube"), "", ":0")
+    body = frame.attach_body(box_spec.body("cube"), "", ":0")  # the seeds attach with an empty prefix
     body.pos = [1.0, 0.0, 0.5]
     sim.build_mjx()
     sim.build_reset_fn()
@@ -114,12 +114,18 @@ def test_box_added_through_spec_is_in_contacts():
 def test_depth_rays_measure_the_box(include_drone):
     sim = box_sim(n_worlds=2)
     set_pose(sim, [[0.0, 0.0, 0.5], [0.4, 0.0, 0.5]])  # level, fpv camera looking along +x at the face x = 0.9
-    depth = np.asarray(render_depth(sim, "fpv_cam:0", (40, 30), include_drone=include_drone))
-    assert depth.shape == (2, 30, 40)
+    width, height = 64, 48
+    depth = np.asarray(render_depth(sim, "fpv_cam:0", (width, height), include_drone=include_drone))
+    assert depth.shape == (2, height, width)
     fpv_x = GEOM["fpv_camera_pos"][0]
+    dirs, _ = camera_rays(GEOM["fpv_camera_fovy_deg"], width, height)
+    world_dirs = np.stack([-dirs[:, 2], -dirs[:, 0], dirs[:, 1]], -1)  # camera axes of a level drone
     for w, x in enumerate((0.0, 0.4)):
-        centre = depth[w, 10:20, 15:25]  # rays that hit the face (its half-angle is > 6 deg from here)
-        np.testing.assert_allclose(centre, 0.9 - x - fpv_x, atol=DEPTH_TOL)
+        t = (0.9 - x - fpv_x) / world_dirs[:, 0]
+        y, z = t * world_dirs[:, 1], t * world_dirs[:, 2]
+        on_face = ((np.abs(y) < 0.099) & (np.abs(z) < 0.099)).reshape(height, width)
+        assert on_face.sum() >= 9
+        np.testing.assert_allclose(depth[w][on_face], 0.9 - x - fpv_x, atol=DEPTH_TOL)
     sim.close()
 
 

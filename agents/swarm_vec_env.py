@@ -1,0 +1,218 @@
+"""SB3 `VecEnv` over a `BatchedSwarmEnv`: every (world, drone) is one entry, for parameter-sharing PPO.
+
+Entry `w * n_drones + d` is drone d of world w. SB3's contract holds per entry: a 4-tuple step,
+same-step reset, `terminal_observation` and `TimeLimit.truncated` in the infos of finished entries.
+
+Dead drones stay in the batch, masked: after the step a drone crashes in (done, with its real last
+observation), its entry is padding until the world's episode ends: zero observation, zero reward,
+`info["masked"] = True`, action ignored. When the world ends, padding entries are done too, with a
+zero terminal observation and `TimeLimit.truncated` False, so the value of the padding state is
+learnt as exactly 0 and no return leaks across episodes. (A VecMonitor counts that padding
+stretch as one zero-return episode; `evaluate_swarm` reports per-world numbers instead.)
+Do not route through SuperSuit: its vector path ignores seeds and loses the truncation flag.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.vec_env import VecEnv
+
+from crazyflow_envs.swarm import BatchedSwarmEnv
+
+
+class SwarmSB3VecEnv(VecEnv):
+    """SB3 view of a `BatchedSwarmEnv` with autoreset: num_envs = num_worlds * n_drones.
+
+    Args:
+        env: the batched swarm env (must have autoreset on).
+
+    """
+
+    def __init__(self, env: BatchedSwarmEnv) -> None:
+        if not env.cfg.autoreset:
+            raise ValueError("SwarmSB3VecEnv needs a BatchedSwarmEnv with autoreset=True")
+        self.env = env
+        self.n_worlds, self.n_drones = env.num_worlds, env.n_drones
+        super().__init__(self.n_worlds * self.n_drones, env.single_observation_space, env.single_action_space)
+        self._actions: np.ndarray | None = None
+        self._seed: int | None = None
+        self._needs_reset = True
+        self.alive = np.zeros(self.num_envs, bool)  # entries whose drone acts at the next step
+        self.last_info: dict[str, Any] = {}
+
+    def reset(self) -> np.ndarray:
+        """Reset every world; uses the seed given to `seed()` once."""
+        obs, info = self.env.reset(seed=self._seed)
+        self._seed = None
+        self._needs_reset = False
+        self.alive = info["alive"].reshape(-1)
+        self.reset_infos = [{} for _ in range(self.num_envs)]
+        return obs.reshape(self.num_envs, -1)
+
+    def step_async(self, actions: np.ndarray) -> None:
+        """Store the actions (num_envs, 4) for `step_wait`."""
+        actions = np.asarray(actions, dtype=np.float32)
+        if actions.size != self.num_envs * 4:
+            raise ValueError(f"actions must have shape ({self.num_envs}, 4), got {actions.shape}")
+        self._actions = actions.reshape(self.n_worlds, self.n_drones, 4)
+
+    def step_wait(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
+        """Step all worlds; finished worlds are reset in the same step."""
+        if self._needs_reset:
+            raise RuntimeError("call reset() before step()")
+        obs, reward, terminated, truncated, info = self.env.step(self._actions)
+        self.last_info = info  # the batched (W, D) info, for evaluation
+        n = self.num_envs
+        was_alive = info["was_alive"].reshape(n)
+        world_done = np.repeat(info["world_done"], self.n_drones)
+        padding_end = world_done & ~was_alive
+        dones = terminated.reshape(n) | truncated.reshape(n) | padding_end
+        final_obs = info["final_obs"].reshape(n, -1)
+        success = np.repeat(info["is_success"], self.n_drones)
+        infos: list[dict[str, Any]] = [{"masked": not a} for a in was_alive]
+        for i in np.flatnonzero(dones):  # SB3's per-entry dicts; only finished entries carry more
+            infos[i] |= {
+                "terminal_observation": final_obs[i],
+                "TimeLimit.truncated": bool(truncated.reshape(n)[i]),
+                "is_success": bool(success[i]),
+            }
+        self.alive = np.where(world_done, True, info["alive"].reshape(n))
+        return obs.reshape(n, -1), reward.reshape(n).astype(np.float32), dones, infos
+
+    def close(self) -> None:
+        """Close the underlying env."""
+        self.env.close()
+
+    def seed(self, seed: int | None = None) -> Sequence[None | int]:
+        """Seed the next `reset()` (the batch shares one key, so one seed seeds all entries)."""
+        self._seed = seed
+        return [seed] * self.num_envs
+
+    def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:  # noqa: ANN401
+        """Return the batched env's attribute, repeated for each index."""
+        return [getattr(self.env, attr_name)] * len(self._get_indices(indices))
+
+    def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:  # noqa: ANN401
+        """Entries share one batched env; their attributes cannot differ."""
+        raise NotImplementedError("SwarmSB3VecEnv wraps one batched env; its attributes cannot differ per entry")
+
+    def env_method(self, method_name: str, *method_args: Any, indices: Any = None, **method_kwargs: Any) -> list[Any]:  # noqa: ANN401
+        """Call a method of the batched env once; the result repeated for each index."""
+        result = getattr(self.env, method_name)(*method_args, **method_kwargs)
+        return [result] * len(self._get_indices(indices))
+
+    def env_is_wrapped(self, wrapper_class: type, indices: Any = None) -> list[bool]:  # noqa: ANN401
+        """No Gymnasium wrappers sit between this adapter and the env."""
+        return [False] * len(self._get_indices(indices))
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        """One RGB image of world 0."""
+        return [self.env.render()]
+
+
+def make_swarm_sb3_vec_env(num_worlds: int, seed: int | None = None, **env_kwargs: Any) -> SwarmSB3VecEnv:  # noqa: ANN401
+    """Build an SB3 `VecEnv` over `num_worlds` swarm worlds (`env_kwargs` as `BatchedSwarmEnv`)."""
+    if "autoreset" in env_kwargs:
+        raise ValueError("autoreset is fixed to True for SB3")
+    vec = SwarmSB3VecEnv(BatchedSwarmEnv(num_worlds, autoreset=True, **env_kwargs))
+    vec.seed(seed)
+    return vec
+
+
+def evaluate_swarm(
+    policy: Callable[[np.ndarray], np.ndarray], n_episodes: int, seed: int, env_kwargs: dict[str, Any] | None = None
+) -> dict[str, float]:
+    """Run the first episode of `n_episodes` worlds at once; per-world success and collision counts.
+
+    Args:
+        policy: maps flat observations (n_entries, obs_dim) to actions (n_entries, 4).
+        n_episodes: worlds, one episode each.
+        seed: seed of the evaluation worlds (use one training never saw).
+        env_kwargs: `BatchedSwarmEnv` keywords, as in training.
+
+    Returns:
+        success_rate (formation held at the episode's end), collisions_per_episode (drones that hit
+        another drone or the floor), crashes_per_episode (any termination), mean_return (per drone).
+
+    """
+    env = make_swarm_sb3_vec_env(n_episodes, seed=seed, **(env_kwargs or {}))
+    d = env.n_drones
+    obs = env.reset()
+    finished = np.zeros(n_episodes, bool)
+    success = np.zeros(n_episodes, bool)
+    collisions, crashes, returns = np.zeros(n_episodes), np.zeros(n_episodes), np.zeros(n_episodes)
+    for _ in range(env.env.max_episode_steps + 1):
+        obs, reward, _, _ = env.step(policy(obs))
+        info = env.last_info
+        live = ~finished
+        hit = (info["collision_drone"] | info["collision_floor"]).sum(-1)
+        collisions += np.where(live, hit, 0)
+        crashes += np.where(live, info["was_alive"].sum(-1) - info["alive"].sum(-1), 0)
+        returns += np.where(live, reward.reshape(n_episodes, d).sum(-1) / d, 0.0)
+        ended = info["world_done"] & live
+        success[ended] = info["is_success"][ended]
+        finished |= ended
+        if finished.all():
+            break
+    env.close()
+    return {
+        "success_rate": float(success.mean()),
+        "collisions_per_episode": float(collisions.mean()),
+        "crashes_per_episode": float(crashes.mean()),
+        "mean_return": float(returns.mean()),
+        "episodes": int(n_episodes),
+    }
+
+
+class SwarmEvalCallback(BaseCallback):
+    """Every `eval_every` env steps (entries x steps), evaluate the deterministic policy; stop at the threshold.
+
+    Mirrors `agents.callbacks.EvalSuccessCallback` (same history file format and logger keys) on
+    `evaluate_swarm`; constructor arguments as there, with `env_id` unused.
+    """
+
+    def __init__(
+        self, env_id: str, env_kwargs: dict[str, Any], eval_every: int, n_episodes: int, seed: int,
+        success_threshold: float, history_path: Any, history: list[dict[str, Any]] | None = None,  # noqa: ANN401
+    ) -> None:  # fmt: skip
+        from agents.callbacks import EVAL_SEED_OFFSET
+
+        super().__init__()
+        self.env_kwargs, self.eval_every, self.n_episodes = env_kwargs, eval_every, n_episodes
+        self.eval_seed, self.success_threshold = seed + EVAL_SEED_OFFSET, success_threshold
+        self.history_path, self.history = history_path, list(history or [])
+        self._last_eval = self.history[-1]["env_steps"] if self.history else 0
+        self._t0 = None
+
+    def evaluate(self) -> dict[str, Any]:
+        """Run one evaluation now and append it to the history."""
+        import json
+        import time
+
+        from agents.evaluate import sb3_policy
+
+        self._t0 = self._t0 or time.perf_counter()
+        vec_norm = self.model.get_vec_normalize_env()
+        policy = sb3_policy(self.model, vec_norm.obs_rms if vec_norm is not None else None)
+        result = evaluate_swarm(policy, self.n_episodes, self.eval_seed, self.env_kwargs)
+        entry = result | {"env_steps": int(self.model.num_timesteps), "wall_s": time.perf_counter() - self._t0}
+        self.history.append(entry)
+        self.history_path.write_text(json.dumps(self.history, indent=1))
+        self.logger.record("eval/success_rate", entry["success_rate"])
+        self.logger.record("eval/collisions_per_episode", entry["collisions_per_episode"])
+        return entry
+
+    def _on_training_start(self) -> None:
+        import time
+
+        self._t0 = time.perf_counter()
+
+    def _on_step(self) -> bool:
+        if self.model.num_timesteps - self._last_eval < self.eval_every:
+            return True
+        self._last_eval = self.model.num_timesteps
+        return self.evaluate()["success_rate"] < self.success_threshold

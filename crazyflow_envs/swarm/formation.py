@@ -1,0 +1,98 @@
+"""Formation slots: grid, circle and line layouts, drawn per episode and assigned to the drones."""
+
+from __future__ import annotations
+
+import enum
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+class Formation(enum.StrEnum):
+    """Formation shapes; `random` draws one of the others per episode and world."""
+
+    grid = "grid"
+    circle = "circle"
+    line = "line"
+    random = "random"
+
+
+#: Shapes in the order of their integer ids inside the jitted code (`random` is -1).
+SHAPES = (Formation.grid, Formation.circle, Formation.line)
+
+
+def shape_id(formation: Formation | str) -> int:
+    """Integer id of a formation name: its index in `SHAPES`, or -1 for `random`."""
+    try:
+        f = Formation(formation)
+    except ValueError:
+        raise ValueError(
+            f"formation={formation!r} is unknown; expected one of {[f.value for f in Formation]}"
+        ) from None
+    return -1 if f == Formation.random else SHAPES.index(f)
+
+
+def unit_layouts(n_drones: int) -> np.ndarray:
+    """(3, D, 2) slot offsets of each shape in `SHAPES` for a spacing of 1 m, centred on the origin.
+
+    Neighbouring slots are exactly 1 m apart: grid rows and columns, circle chords, line steps.
+    """
+    i = np.arange(n_drones)
+    side = int(np.ceil(np.sqrt(n_drones)))
+    rows = int(np.ceil(n_drones / side))
+    grid = np.stack([i % side - (side - 1) / 2, i // side - (rows - 1) / 2], -1)
+    radius = 0.5 / np.sin(np.pi / n_drones) if n_drones > 1 else 0.0
+    angle = 2 * np.pi * i / n_drones
+    circle = radius * np.stack([np.cos(angle), np.sin(angle)], -1)
+    line = np.stack([i - (n_drones - 1) / 2, np.zeros(n_drones)], -1)
+    return np.stack([grid, circle, line]).astype(np.float64)
+
+
+def draw_slots(
+    key: jax.Array, n_worlds: int, n_drones: int, shape_option: jax.Array, spacing_range: jax.Array,
+    center_half: float, height_range: tuple[float, float], dtype: jnp.dtype,
+) -> tuple[jax.Array, jax.Array, jax.Array]:  # fmt: skip
+    """Draw one formation per world: shape (option, or uniform when -1), spacing, yaw and centre.
+
+    Returns:
+        slots (W, D, 3) world frame [m] in layout order, shape ids (W,) int32, spacing (W,) [m].
+
+    """
+    k_shape, k_space, k_yaw, k_xy, k_z = jax.random.split(key, 5)
+    drawn = jax.random.randint(k_shape, (n_worlds,), 0, len(SHAPES))
+    shape = jnp.where(shape_option < 0, drawn, shape_option).astype(jnp.int32)
+    spacing = jax.random.uniform(k_space, (n_worlds,), dtype, spacing_range[0], spacing_range[1])
+    layout = jnp.asarray(unit_layouts(n_drones), dtype)[shape] * spacing[:, None, None]  # (W, D, 2)
+    yaw = jax.random.uniform(k_yaw, (n_worlds,), dtype, -jnp.pi, jnp.pi)
+    c, s = jnp.cos(yaw)[:, None], jnp.sin(yaw)[:, None]
+    xy = jnp.stack([c * layout[..., 0] - s * layout[..., 1], s * layout[..., 0] + c * layout[..., 1]], -1)
+    center_xy = jax.random.uniform(k_xy, (n_worlds, 1, 2), dtype, -center_half, center_half)
+    z = jax.random.uniform(k_z, (n_worlds, 1, 1), dtype, height_range[0], height_range[1])
+    slots = jnp.concatenate([xy + center_xy, jnp.broadcast_to(z, (n_worlds, n_drones, 1))], -1)
+    return slots, shape, spacing
+
+
+def assign_slots(start: jax.Array, slots: jax.Array) -> jax.Array:
+    """Give each drone a slot, greedily: drone 0 takes its nearest slot, drone 1 the nearest left, ...
+
+    Args:
+        start: (W, D, 3) drone positions [m].
+        slots: (W, D, 3) slot positions [m].
+
+    Returns:
+        (W, D, 3) the slot of each drone. Greedy is not optimal (Hungarian would be, at O(D^3)
+        sequential work), but it costs D steps of O(W D) and avoids most long crossing paths.
+
+    """
+    n = start.shape[1]
+    cost = jnp.linalg.norm(start[:, :, None, :] - slots[:, None, :, :], axis=-1)  # (W, drone, slot)
+
+    def take(i: int, carry: tuple[jax.Array, jax.Array]) -> tuple[jax.Array, jax.Array]:
+        taken, choice = carry
+        j = jnp.argmin(jnp.where(taken, jnp.inf, cost[:, i]), axis=-1)
+        return taken | jax.nn.one_hot(j, n, dtype=bool), choice.at[:, i].set(j)
+
+    init = (jnp.zeros(cost.shape[::2], bool), jnp.zeros(cost.shape[:2], jnp.int32))
+    _, choice = jax.lax.fori_loop(0, n, take, init)
+    return jnp.take_along_axis(slots, choice[..., None], axis=1)

@@ -104,7 +104,8 @@ def _add_visuals(body: mujoco.MjsBody, geom: dict[str, Any], i: int, platform: d
         add(f"arm{k}", "capsule", (0.2, 0.2, 0.22, 1.0), size=[arm_r, 0, 0],
             fromto=[*motors[a, :2], 0.0, *motors[b, :2], 0.0])  # fmt: skip
     for k, p in enumerate(motors):
-        rgba = (0.85, 0.2, 0.2, 0.9) if p[0] > 0 else (0.8, 0.8, 0.85, 0.9)  # front props red
+        # Front props red. Opaque: MuJoCo writes no depth for transparent geoms, rays would disagree.
+        rgba = (0.85, 0.2, 0.2, 1.0) if p[0] > 0 else (0.8, 0.8, 0.85, 1.0)
         add(f"prop{k}", "ellipsoid", rgba, size=[prop_r, prop_r, 0.08 * prop_r], pos=list(p))
     add("nose", "sphere", (0.9, 0.7, 0.1, 1.0), size=[0.6 * hull[1]], pos=[hull[0], 0.0, 0.0])
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from jax.scipy.spatial.transform import Rotation
 from conftest import DRONES, DYNAMICS, SO_RPY, derived, hover_state
+from jax.scipy.spatial.transform import Rotation
 
 from sim.dynamics import DYNAMICS as DYNAMICS_FNS
 from sim.dynamics import first_principles
@@ -110,7 +110,9 @@ def test_gyroscopic_torque_of_unbalanced_rotors():
     """Net rotor momentum h along +z_body under body rate w gives the torque (w_y h, -w_x h, 0)."""
     params, state, cmd = hover_state("cf2x_L250", "first_principles")
     cmd = cmd.at[..., 1].add(3000.0)  # motor 1 (M[2,1] = +1) faster: h > 0
-    params = params.replace(torque_coef=jnp.zeros_like(params.torque_coef), J=jnp.broadcast_to(jnp.eye(3) * 1e-5, params.J.shape))
+    params = params.replace(
+        torque_coef=jnp.zeros_like(params.torque_coef), J=jnp.broadcast_to(jnp.eye(3) * 1e-5, params.J.shape)
+    )
     params = params.replace(J_inv=jnp.linalg.inv(params.J))
     base = first_principles(state.replace(rotor_vel=cmd), cmd, params).ang_acc
     spun = first_principles(state.replace(rotor_vel=cmd, ang_vel=jnp.array([[[1.0, 0.0, 0.0]]])), cmd, params).ang_acc

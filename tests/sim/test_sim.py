@@ -18,7 +18,9 @@ HOVER_POS_ATOL = 1e-4
 def preset(sim: Sim, z: float = 1.0, rotor: float = 0.0) -> None:
     """Lift every drone to height z with the rotor state at `rotor`."""
     s = sim.data.states
-    sim.data = sim.data.replace(states=s.replace(pos=s.pos.at[..., 2].set(z), rotor_vel=jnp.full_like(s.rotor_vel, rotor)))
+    sim.data = sim.data.replace(
+        states=s.replace(pos=s.pos.at[..., 2].set(z), rotor_vel=jnp.full_like(s.rotor_vel, rotor))
+    )
 
 
 @pytest.mark.parametrize("n_worlds,n_drones", [(1, 1), (3, 1), (1, 4), (3, 4)])
@@ -105,7 +107,9 @@ def state_hover(drone: str, dynamics: str, z_ref: float = 1.0) -> Sim:
     limit = controller_table()["mellinger"][drone]["state2attitude"]["integral_limit"][2]
     ctrl = sim.data.controls.state
     sim.data = sim.data.replace(
-        controls=sim.data.controls.replace(state=ctrl.replace(pos_err_i=ctrl.pos_err_i.at[..., 2].set(np.sign(-offset) * limit)))
+        controls=sim.data.controls.replace(
+            state=ctrl.replace(pos_err_i=ctrl.pos_err_i.at[..., 2].set(np.sign(-offset) * limit))
+        )
     )
     cmd = np.zeros((1, 1, 13), np.float32)
     cmd[..., 2] = z_ref
@@ -146,7 +150,9 @@ def test_state_control_z_integral_saturates_from_rest():
     sim.step(15_000)  # 30 s
     limit = controller_table()["mellinger"]["cf2x_L250"]["state2attitude"]["integral_limit"][2]
     np.testing.assert_allclose(sim.data.controls.state.pos_err_i[0, 0, 2], limit, rtol=1e-6)
-    np.testing.assert_allclose(sim.data.states.pos[0, 0, 2] - 1.0, hover_z_offset("cf2x_L250", "first_principles"), atol=2e-3)
+    np.testing.assert_allclose(
+        sim.data.states.pos[0, 0, 2] - 1.0, hover_z_offset("cf2x_L250", "first_principles"), atol=2e-3
+    )
 
 
 def test_free_fall_with_motors_at_their_minimum():
@@ -212,7 +218,7 @@ def test_reset_restores_defaults():
     sim.attitude_control(np.tile(np.float32([0.1, 0, 0, 0.4]), (2, 1, 1)))
     sim.step(50)
     sim.reset()
-    for a, b in zip(jax.tree.leaves(sim.data), jax.tree.leaves(sim.default_data)):
+    for a, b in zip(jax.tree.leaves(sim.data), jax.tree.leaves(sim.default_data), strict=True):
         if not jax.dtypes.issubdtype(a.dtype, jax.dtypes.prng_key):
             np.testing.assert_array_equal(a, b)
 
@@ -245,7 +251,7 @@ def test_float64_when_enabled():
         cmd = np.zeros((2, 1, 13))
         cmd[..., 2] = 1.0
         sim.state_control(cmd)
-        sim.step(20)
+        sim.step(250)
         assert sim.data.states.pos.dtype == jnp.float64 and sim.data.params.mass.dtype == jnp.float64
         assert bool(jnp.all(jnp.isfinite(sim.data.states.pos)))
         assert float(sim.data.states.pos[0, 0, 2]) > 0

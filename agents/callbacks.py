@@ -47,8 +47,7 @@ class EvalSuccessCallback(BaseCallback):
 
     def evaluate(self) -> dict[str, Any]:
         """Run one evaluation now and append it to the history."""
-        vec_norm = self.model.get_vec_normalize_env()
-        policy = sb3_policy(self.model, vec_norm.obs_rms if vec_norm is not None else None)
+        policy = sb3_policy(self.model, self.model.get_vec_normalize_env())
         result = evaluate_policy(policy, self.env_id, self.n_episodes, self.eval_seed, self.env_kwargs)
         entry = result | {"env_steps": int(self.model.num_timesteps),
                           "wall_s": self._wall_offset + time.perf_counter() - self._t0}  # fmt: skip

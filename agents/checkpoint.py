@@ -66,13 +66,13 @@ def load_settings(run_dir: Path) -> dict[str, Any]:
         raise ValueError(f"{cfg_path} is not valid YAML: {e}") from None
 
 
-def load_obs_rms(path: Path) -> Any | None:  # noqa: ANN401
-    """Observation running mean/std saved with a model, or None when the run did not normalise."""
+def load_normalizer(path: Path) -> Any | None:  # noqa: ANN401
+    """The VecNormalize saved with a model (its statistics, without an env), or None if the run did not normalise."""
     if not path.exists():
         return None
     try:
         with path.open("rb") as f:
-            return pickle.load(f).obs_rms
+            return pickle.load(f)
     except Exception as e:  # a truncated pickle raises any of several errors
         raise ValueError(f"normaliser statistics {str(path)!r} could not be loaded ({type(e).__name__}: {e})") from None
 
@@ -92,4 +92,4 @@ def load_run_policy(run_dir: str | None, checkpoint: str | None = None) -> tuple
 
         return load_jax_policy(ckpt), settings
     model = load_algorithm(name, str(ckpt))
-    return sb3_policy(model, load_obs_rms(vecnormalize_path(ckpt))), settings
+    return sb3_policy(model, load_normalizer(vecnormalize_path(ckpt))), settings

@@ -31,7 +31,7 @@ class EnvSettings:
 
     name: str = "reach_pos"
     id: str = "DroneReachPos-v0"
-    num_envs: int = 512
+    num_envs: int = 256
     kwargs: dict[str, Any] = dataclasses.field(default_factory=dict)
     norm_obs: bool = True
     norm_reward: bool = True

@@ -52,13 +52,12 @@ def evaluate_policy(
     }
 
 
-def sb3_policy(model: Any, obs_rms: Any | None = None) -> Policy:  # noqa: ANN401
-    """Deterministic policy of an SB3 model, normalising observations with saved statistics."""
-    from stable_baselines3.common.vec_env import VecNormalize
+def sb3_policy(model: Any, normalizer: Any | None = None) -> Policy:  # noqa: ANN401
+    """Deterministic policy of an SB3 model; `normalizer` is the run's (possibly unpickled) VecNormalize."""
 
     def policy(obs: np.ndarray) -> np.ndarray:
-        if obs_rms is not None:
-            obs = VecNormalize.normalize_obs(obs_rms, obs)  # type: ignore[arg-type]
+        if normalizer is not None:
+            obs = normalizer.normalize_obs(obs)
         action, _ = model.predict(obs, deterministic=True)
         return action
 

@@ -18,6 +18,7 @@ from crazyflow_envs.actions import ACTION_SIZE, ActionScale
 from crazyflow_envs.tasks.task import Task, base_obs_space
 from sim import Control, Dynamics, Sim
 from sim import randomize as sim_randomize
+from sim.config import parse_enum
 
 _RANDOMIZERS = {
     "mass": sim_randomize.randomize_mass,
@@ -96,7 +97,8 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
 
         max_steps = int(round(max_episode_time * self.freq))
         task = dataclasses.replace(task, env_freq=self.freq, max_episode_steps=max_steps)
-        attitude_freq = sim_freq if Dynamics(dynamics) == Dynamics.first_principles else self.freq
+        dynamics = parse_enum(Dynamics, dynamics, "dynamics")
+        attitude_freq = sim_freq if dynamics == Dynamics.first_principles else self.freq
         self.sim = Sim(
             n_worlds=self.num_envs, n_drones=1, drone=drone, dynamics=dynamics, control=control,
             integrator=integrator, freq=sim_freq, state_freq=min(self.freq, 100) if control == "state" else 100,
@@ -172,7 +174,7 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
         """Reset all envs (or those in `options["reset_mask"]`); other option keys set reset ranges."""
         self._check_open()
         options = dict(options or {})
-        mask = options.pop("reset_mask", None)
+        mask = self._reset_mask(options.pop("reset_mask", None))
         if seed is not None:
             if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
                 raise ValueError(f"seed must be an integer or None, got {seed!r}")
@@ -184,9 +186,9 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
             sim_seed = int(seed) if seed is not None else int(self.np_random.integers(2**31))
             self.sim.seed(sim_seed)
             self._state = core.init_state(self.cfg, self.sim.data, self._ranges)
-            mask = None
+            mask = self._reset_mask(None)
         self._state = self._state.replace(ranges=self._ranges)
-        self._state, obs = self._reset_fn(self._state, self.sim.default_data, self._reset_mask(mask))
+        self._state, obs = self._reset_fn(self._state, self.sim.default_data, mask)
         self.sim.data = self._state.sim
         return self._out(obs), {}
 

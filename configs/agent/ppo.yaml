@@ -8,8 +8,8 @@ activation: tanh
 log_std_init: -1.0
 kwargs:
   n_steps: 64
-  batch_size: 8192
-  n_epochs: 5
+  batch_size: 4096
+  n_epochs: 10
   gamma: 0.99
   gae_lambda: 0.95
   clip_range: 0.2

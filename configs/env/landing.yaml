@@ -2,5 +2,5 @@ defaults:
   - env_schema
 name: landing
 id: DroneLanding-v0
-num_envs: 512
+num_envs: 256
 kwargs: {}

@@ -2,5 +2,5 @@ defaults:
   - env_schema
 name: reach_pos
 id: DroneReachPos-v0
-num_envs: 512
+num_envs: 256
 kwargs: {}

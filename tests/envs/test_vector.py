@@ -1,0 +1,135 @@
+"""Batched rollouts: shapes, dtypes, containment, autoreset in every mode, determinism, isolation."""
+
+from __future__ import annotations
+
+import gymnasium
+import jax
+import numpy as np
+import pytest
+
+import crazyflow_envs  # noqa: F401
+
+N = 4
+
+
+def _rollout(env, n_steps, seed, actions_seed=0):
+    rng = np.random.default_rng(actions_seed)
+    obs, _ = env.reset(seed=seed)
+    trace = [obs]
+    for _ in range(n_steps):
+        out = env.step(rng.uniform(-1, 1, env.action_space.shape).astype(np.float32))
+        trace.append(out)
+    return trace
+
+
+def test_rollout_shapes_dtypes_and_containment():
+    env = gymnasium.make_vec("DroneReachPos-v0", num_envs=N)
+    obs, info = env.reset(seed=0)
+    assert env.observation_space.contains(obs)
+    for _ in range(30):
+        obs, reward, term, trunc, info = env.step(env.action_space.sample())
+        assert env.observation_space.contains(obs)
+        assert reward.shape == (N,) and reward.dtype == np.float32
+        assert term.shape == (N,) and term.dtype == bool and trunc.dtype == bool
+        assert info["is_success"].shape == (N,)
+        assert all(v.shape == (N,) for v in info["reward_terms"].values())
+    env.close()
+
+
+def test_episode_length_limit_truncates():
+    env = gymnasium.make_vec("DroneReachPos-v0", num_envs=N, max_episode_time=0.2)  # 10 steps
+    env.reset(seed=0)
+    zero = np.zeros((N, 4), np.float32)
+    for i in range(9):
+        _, _, term, trunc, _ = env.step(zero)
+        assert not trunc.any()
+    _, _, term, trunc, _ = env.step(zero)
+    assert (trunc | term).all() and trunc.any()
+
+
+def test_next_step_autoreset_returns_reset_obs_with_zero_reward():
+    env = gymnasium.make_vec("DroneReachPos-v0", num_envs=N, max_episode_time=0.1)  # 5 steps
+    env.reset(seed=1)
+    zero = np.zeros((N, 4), np.float32)
+    for _ in range(5):
+        obs, reward, term, trunc, _ = env.step(zero)
+    assert trunc.all()
+    last_pos = obs["pos"].copy()
+    obs, reward, term, trunc, info = env.step(zero)
+    assert np.all(reward == 0.0) and not term.any() and not trunc.any()
+    assert not np.allclose(obs["pos"], last_pos)  # a fresh start state, not the stepped one
+    assert np.all(env.unwrapped.state.steps == 0)
+
+
+def test_same_step_autoreset_puts_final_obs_in_info():
+    env = gymnasium.make_vec("DroneReachPos-v0", num_envs=N, max_episode_time=0.1, autoreset_mode="SameStep")
+    assert env.metadata["autoreset_mode"] == gymnasium.vector.AutoresetMode.SAME_STEP
+    env.reset(seed=1)
+    zero = np.zeros((N, 4), np.float32)
+    for _ in range(4):
+        obs, *_ = env.step(zero)
+    prev_pos = obs["pos"]
+    obs, reward, term, trunc, info = env.step(zero)
+    assert trunc.all() and info["_final_obs"].all()
+    final_pos = info["final_obs"]["pos"]
+    # The final observation continues the trajectory; the returned one is a fresh reset.
+    assert np.all(np.linalg.norm(final_pos - prev_pos, axis=-1) < 0.2)
+    assert not np.allclose(obs["pos"], final_pos)
+    assert np.all(reward != 0.0)  # computed on the stepped state, not zeroed
+    assert np.all(env.unwrapped.state.steps == 0)
+
+
+def test_reward_of_ending_step_is_computed_before_reset():
+    env = gymnasium.make_vec("DroneReachPos-v0", num_envs=N, max_episode_time=0.1, autoreset_mode="SameStep")
+    env.reset(seed=2)
+    zero = np.zeros((N, 4), np.float32)
+    for _ in range(5):
+        _, reward, _, trunc, info = env.step(zero)
+    goal = env.unwrapped.state.task["goal"]  # already the new episode's goal
+    final = info["final_obs"]
+    dist_final = np.linalg.norm(final["difference_to_goal"], axis=-1)
+    np.testing.assert_allclose(info["final_info"]["reward_terms"]["distance"], np.exp(-2 * dist_final), rtol=1e-4)
+    assert goal.shape == (N, 3)
+
+
+@pytest.mark.parametrize("mode", ["NextStep", "SameStep"])
+def test_same_seed_same_1000_step_trajectory(mode):
+    def run():
+        env = gymnasium.make_vec("DroneReachPos-v0", num_envs=3, max_episode_time=1.0, autoreset_mode=mode)
+        trace = _rollout(env, 1000, seed=7)
+        env.close()
+        return trace
+
+    a, b = run(), run()
+    for x, y in zip(a, b):
+        for lx, ly in zip(jax.tree.leaves(x), jax.tree.leaves(y)):
+            np.testing.assert_array_equal(lx, ly)
+
+
+def test_different_seeds_differ_and_goals_follow_the_seed():
+    env = gymnasium.make_vec("DroneReachPos-v0", num_envs=N)
+    obs1, _ = env.reset(seed=1)
+    obs2, _ = env.reset(seed=2)
+    obs3, _ = env.reset(seed=1)
+    assert not np.allclose(obs1["difference_to_goal"], obs2["difference_to_goal"])
+    np.testing.assert_array_equal(obs1["difference_to_goal"], obs3["difference_to_goal"])
+
+
+def test_jax_outputs_return_jax_arrays():
+    env = gymnasium.make_vec("DroneReachPos-v0", num_envs=N, jax_outputs=True)
+    obs, _ = env.reset(seed=0)
+    assert isinstance(obs["pos"], jax.Array)
+    obs, reward, *_ = env.step(np.zeros((N, 4), np.float32))
+    assert isinstance(reward, jax.Array)
+
+
+def test_masked_reset_touches_only_masked_envs():
+    env = gymnasium.make_vec("DroneReachPos-v0", num_envs=N, autoreset_mode="Disabled")
+    env.reset(seed=0)
+    for _ in range(5):
+        obs, *_ = env.step(np.zeros((N, 4), np.float32))
+    mask = np.array([True, False, True, False])
+    new, _ = env.reset(options={"reset_mask": mask})
+    for k in obs:
+        np.testing.assert_array_equal(new[k][~mask], obs[k][~mask])
+        assert not np.allclose(new[k][mask], obs[k][mask]) or k == "quat"

@@ -106,7 +106,7 @@ class RolloutRecorder:
 
     def __init__(
         self, path: str | os.PathLike | None, *, worlds: Sequence[int], n_drones: int = 1, drone: str = "cf2x_L250",
-        freq: float = 50.0, spawn: bool = False, trail_length: int = 500, flush_every: int = 50,
+        freq: float = 50.0, spawn: bool = False, trail_length: int = 250, flush_every: int = 100,
         application_id: str = "crazyflow_envs",
     ) -> None:  # fmt: skip
         rr = self._rr = import_rerun()
@@ -194,7 +194,7 @@ class RolloutRecorder:
         self._events.setdefault(world, []).append((int(step), text))
 
     def flush(self) -> None:
-        """Send the buffered rows to the sinks, one `send_columns` call per entity."""
+        """Hand the buffered rows to rerun (one `send_columns` call per entity); rerun writes them in the background."""
         rr = self._rr
         frames, self._frames = self._frames, []
         by_key: dict[str, tuple[list[int], list[Any]]] = {}
@@ -218,7 +218,6 @@ class RolloutRecorder:
                     EVENTS.format(w=w), indexes=index, columns=rr.TextLog.columns(text=[t for _, t in rows])
                 )
                 rows.clear()
-        self.rec.flush()
 
     def _index(self, steps: np.ndarray) -> list[Any]:
         rr = self._rr
@@ -244,6 +243,8 @@ class RolloutRecorder:
 
     def _send_trails(self, steps: np.ndarray, pos: np.ndarray, new: np.ndarray) -> None:
         """Each row's trail: the positions (T, n, D, 3) since the episode started, at most `trail_length`."""
+        import pyarrow as pa  # a dependency of rerun-sdk
+
         rr = self._rr
         index = self._index(steps)
         strip_type = rr.components.LineStrip3DBatch._ARROW_DATATYPE
@@ -259,10 +260,12 @@ class RolloutRecorder:
                 points = full[np.repeat(starts - np.cumsum(lengths) + lengths, lengths) + np.arange(lengths.sum())]
                 # One Arrow list array instead of a Python list of strips: rerun converts that strip by strip.
                 offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int32)
-                inner = rr.components.Vec3DBatch(points).as_arrow_array() if False else None  # noqa: F841
-                strips = pa.ListArray.from_arrays(offsets, _vec3(rr, points), type=strip_type)
+                inner = pa.FixedSizeListArray.from_arrays(pa.array(points.ravel()), type=strip_type.value_type)
+                strips = pa.ListArray.from_arrays(offsets, inner, type=strip_type)
                 self._history[i][d] = full[starts[-1] : ends[-1]]
-                self.rec.send_columns(TRAIL.format(w=w, d=d), indexes=index, columns=rr.LineStrips3D.columns(strips=strips))
+                self.rec.send_columns(
+                    TRAIL.format(w=w, d=d), indexes=index, columns=rr.LineStrips3D.columns(strips=strips)
+                )
 
     def _columns(self, kind: str, values: Any) -> Any:  # noqa: ANN401
         rr, n = self._rr, len(values)
@@ -280,19 +283,27 @@ class RolloutRecorder:
         return rr.Ellipsoids3D.columns(centers=values, half_sizes=sizes, colors=colors, fill_mode=["solid"] * n)
 
     def close(self) -> None:
-        """Flush and close the recording."""
+        """Send everything buffered, wait until the sinks have it, and close the recording."""
         self.flush()
+        self.rec.flush()
         self.rec.disconnect()
 
 
-@functools.partial(jax.jit, static_argnames=("reference_period", "freq"))
-def _gather(pos: jax.Array, quat: jax.Array, task: dict, steps: jax.Array, idx: jax.Array,
-            reference_period: float | None, freq: int) -> dict[str, Any]:  # fmt: skip
+def _gather_parts(pos: jax.Array, quat: jax.Array, task: dict, steps: jax.Array, idx: jax.Array,
+                  reference_period: float | None, freq: int) -> dict[str, Any]:  # fmt: skip
     """Gather the recorded worlds' poses and task state, and the current reference point if there is one."""
     out = {"pos": pos[idx], "quat": quat[idx], "task": jax.tree.map(lambda x: x[idx], task)}
     if reference_period is not None:
         out["reference_now"] = figure_eight(steps[idx] / freq, reference_period)
     return out
+
+
+@functools.partial(jax.jit, static_argnames=("reference_period", "freq"))
+def _gather_flat(pos: jax.Array, quat: jax.Array, task: dict, steps: jax.Array, idx: jax.Array,
+                 reference_period: float | None, freq: int) -> jax.Array:  # fmt: skip
+    """`_gather_parts` packed into one (n, k) array: one device-to-host copy per logged step."""
+    leaves = jax.tree.leaves(_gather_parts(pos, quat, task, steps, idx, reference_period, freq))
+    return jnp.concatenate([x.reshape(x.shape[0], -1).astype(pos.dtype) for x in leaves], axis=1)
 
 
 def _numpy(x: Any, idx: np.ndarray) -> np.ndarray:  # noqa: ANN401
@@ -324,6 +335,7 @@ class RecordRollout(VectorWrapper):
         if isinstance(every, bool) or not isinstance(every, (int, np.integer)) or every < 1:
             raise ValueError(f"every must be an integer >= 1, got {every!r}")
         self.every, self._idx = int(every), np.asarray(worlds)
+        self._jidx, self._layout = jnp.asarray(self._idx), None
         task = base.cfg.task
         self._period = task.trajectory_time if isinstance(task, FigureEightTask) else None
         self.recorder = RolloutRecorder(path, worlds=worlds, n_drones=base.sim.n_drones, drone=base.sim.drone,
@@ -381,7 +393,15 @@ class RecordRollout(VectorWrapper):
     def _log(self, frame: dict[str, Any]) -> None:
         base: DroneVecEnv = self.env.unwrapped  # type: ignore[assignment]
         s, state = base.sim.data.states, base.state
-        got = jax.device_get(_gather(s.pos, s.quat, state.task, state.steps, self._idx, self._period, base.freq))
+        args = (s.pos, s.quat, state.task, state.steps, self._jidx, self._period, base.freq)
+        if self._layout is None:
+            self._layout = jax.eval_shape(_gather_parts, *args)
+        flat, leaves, at = np.asarray(_gather_flat(*args)), [], 0
+        for spec in jax.tree.leaves(self._layout):
+            size = int(np.prod(spec.shape[1:]))
+            leaves.append(flat[:, at : at + size].reshape(spec.shape).astype(spec.dtype))
+            at += size
+        got = jax.tree.unflatten(jax.tree.structure(self._layout), leaves)
         frame |= {"pos": got["pos"], "quat": got["quat"], "episode": self._episode.copy()}
         task = got["task"]
         if "goal" in task:

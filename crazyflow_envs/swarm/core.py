@@ -159,10 +159,13 @@ def reset_worlds(cfg: SwarmConfig, state: SwarmState, default_sim: SimData, mask
 
 
 def sanitize_action(action: jax.Array, alive: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """Clip to [-1, 1]; non-finite entries and dead drones get 0 (hover). Returns (action, (W, D) non-finite)."""
-    bad = ~jnp.isfinite(action)
-    action = jnp.clip(jnp.where(bad, 0.0, action), -1.0, 1.0)
-    return jnp.where(alive[..., None], action, 0.0), jnp.any(bad, axis=-1) & alive
+    """Clip to [-1, 1]; a drone with any non-finite entry, or a dead one, gets 0 (hover).
+
+    Returns (action, (W, D) bool: the live drone's action had a non-finite entry).
+    """
+    bad = jnp.any(~jnp.isfinite(action), axis=-1)
+    action = jnp.clip(jnp.where(bad[..., None] | ~alive[..., None], 0.0, action), -1.0, 1.0)
+    return action, bad & alive
 
 
 def contacts(cfg: SwarmConfig, sim: SimData, alive: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:

@@ -111,6 +111,10 @@ def analytic_drone_contacts(drone: str, pos: jax.Array, quat: jax.Array) -> jax.
     return collision.floor_contact(centers, radius, floor_z) | collision.drone_contact(centers, radius)
 
 
+#: Jitted for `Sim.contacts`; the stage calls the plain function inside the jitted step.
+analytic_drone_contacts_jit = jax.jit(analytic_drone_contacts, static_argnums=0)
+
+
 def mjx_drone_contacts(mscene: MjxScene, pos: jax.Array, quat: jax.Array) -> jax.Array:
     """(W, D) bool: each drone's collision geoms touch anything, through MJX."""
     inc = jnp.asarray(mscene.body_contact_matrix(mscene.drone_body_ids))  # (C, D)
@@ -142,7 +146,7 @@ def enable_crash_detection(sim: Sim) -> None:
     Call it after the scene is final (`sim.build_mjx()`); obstacles added later are not seen by the
     stage until it is enabled again. `sim.reset()` clears the flags of the reset worlds.
     """
-    mscene = sim._scene.compiled if sim._scene is not None else None  # noqa: SLF001
+    mscene = sim._scene.get() if sim._scene is not None else None  # noqa: SLF001 - spec touched: compile it
     stage = make_crash_stage(sim.drone, mscene)
     pipeline = {k: v for k, v in sim.step_pipeline.items() if k != "crash"}
     keys = list(pipeline)

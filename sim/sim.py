@@ -296,7 +296,7 @@ class Sim:
         simple = body is None or body == "drones" or (drone_idx is not None and drone_idx < self._n_drones)
         scene = self._scene.compiled if self._scene is not None else None
         if simple and (scene is None or scene.analytic):  # no obstacles: the analytic checks are exact
-            flags = mjx_scene.analytic_drone_contacts(self.drone, pos, quat)
+            flags = mjx_scene.analytic_drone_contacts_jit(self.drone, pos, quat)
             return jnp.any(flags, axis=-1) if body is None else flags if body == "drones" else flags[:, drone_idx]
         import mujoco
 

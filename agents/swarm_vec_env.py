@@ -51,7 +51,7 @@ class SwarmSB3VecEnv(VecEnv):
         self._needs_reset = False
         self.alive = info["alive"].reshape(-1)
         self.reset_infos = [{} for _ in range(self.num_envs)]
-        return obs.reshape(self.num_envs, -1)
+        return obs.reshape(self.num_envs, -1).copy()  # writable, as PyTorch expects
 
     def step_async(self, actions: np.ndarray) -> None:
         """Store the actions (num_envs, 4) for `step_wait`."""
@@ -81,7 +81,7 @@ class SwarmSB3VecEnv(VecEnv):
                 "is_success": bool(success[i]),
             }
         self.alive = np.where(world_done, True, info["alive"].reshape(n))
-        return obs.reshape(n, -1), reward.reshape(n).astype(np.float32), dones, infos
+        return obs.reshape(n, -1).copy(), reward.reshape(n).astype(np.float32), dones, infos
 
     def close(self) -> None:
         """Close the underlying env."""

@@ -10,8 +10,7 @@ import numpy as np
 import pytest
 from pettingzoo.test import parallel_api_test, parallel_seed_test
 
-from crazyflow_envs.swarm import BatchedSwarmEnv, SwarmEnv, parallel_env
-from crazyflow_envs.swarm import core
+from crazyflow_envs.swarm import BatchedSwarmEnv, SwarmEnv, core, parallel_env
 from crazyflow_envs.swarm.formation import assign_slots, unit_layouts
 
 pytestmark = pytest.mark.integration

@@ -21,6 +21,7 @@ def plot_learning_curve(history: list[dict[str, Any]], path: Path, title: str) -
     ax_succ.set(xlabel="env steps", ylabel="success rate", ylim=(-0.02, 1.02), title="success")
     for ax in (ax_ret, ax_succ):
         ax.grid(alpha=0.3)
+        ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

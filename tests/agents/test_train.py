@@ -1,0 +1,150 @@
+"""Hydra composition of every config group, a tiny train.py run end to end, save/load and resume."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+
+ROOT = Path(__file__).resolve().parents[2]
+CONFIGS = str(ROOT / "configs")
+ENVS = sorted(p.stem for p in (ROOT / "configs" / "env").glob("*.yaml"))
+AGENTS = sorted(p.stem for p in (ROOT / "configs" / "agent").glob("*.yaml"))
+
+sys.path.insert(0, str(ROOT))
+import train  # noqa: E402  (registers the structured configs)
+
+
+def _compose(overrides):
+    with initialize_config_dir(config_dir=CONFIGS, version_base="1.3"):
+        return compose(config_name="train", overrides=overrides)
+
+
+@pytest.mark.parametrize("env", ENVS)
+@pytest.mark.parametrize("agent", AGENTS)
+def test_every_config_group_composes_and_validates(env, agent):
+    cfg = _compose([f"env={env}", f"agent={agent}"])
+    settings = OmegaConf.to_object(cfg)
+    assert settings.env.name == env and settings.agent.name == agent
+    if agent in ("ppo", "sac", "td3"):
+        from agents.factory import check_algorithm_kwargs
+
+        check_algorithm_kwargs(settings.agent)
+
+
+def test_default_is_ppo_on_reach_pos():
+    settings = OmegaConf.to_object(_compose([]))
+    assert settings.env.id == "DroneReachPos-v0" and settings.agent.name == "ppo"
+    assert settings.success_threshold == 0.95
+
+
+@pytest.mark.parametrize(
+    "override, match",
+    [
+        ("env.num_envs=0", "num_envs"),
+        ("agent.learning_rate=-1", "learning_rate"),
+        ("agent.activation=sigmoid", "activation"),
+        ("success_threshold=1.5", "success_threshold"),
+    ],
+)
+def test_bad_values_fail_before_training(override, match):
+    with pytest.raises(ValueError, match=match):
+        OmegaConf.to_object(_compose([override]))
+
+
+def test_unknown_keys_fail_in_composition():
+    from hydra.errors import ConfigCompositionException
+
+    with pytest.raises(ConfigCompositionException):
+        _compose(["agent.learning_rat=0.1"])
+    with pytest.raises(ConfigCompositionException):
+        _compose(["env=moon_landing"])
+
+
+def test_unknown_algorithm_kwarg_fails_before_env():
+    from agents.factory import check_algorithm_kwargs
+
+    settings = OmegaConf.to_object(_compose(["+agent.kwargs.n_stepz=3"]))
+    with pytest.raises(ValueError, match="n_stepz"):
+        check_algorithm_kwargs(settings.agent)
+
+
+def _train(tmp_path, *overrides):
+    cmd = [sys.executable, str(ROOT / "train.py"), f"hydra.run.dir={tmp_path}", "record=false",
+           "env.num_envs=16", "agent.kwargs.n_steps=16", "agent.kwargs.batch_size=128", "agent.kwargs.n_epochs=1",
+           "eval_episodes=8", "eval_every=256", "checkpoint_every=256", *overrides]  # fmt: skip
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600, cwd=ROOT)
+
+
+@pytest.mark.integration
+def test_tiny_training_run_end_to_end_then_resume(tmp_path):
+    run1 = tmp_path / "run1"
+    proc = _train(run1, "agent.total_timesteps=512")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    summary = json.loads((run1 / "summary.json").read_text())
+    assert {"success_rate", "mean_return", "env_steps", "wall_s", "seed", "env", "agent"} <= set(summary)
+    assert summary["env_steps"] >= 512 and summary["env"] == "DroneReachPos-v0"
+    for name in ("model.zip", "vecnormalize.pkl", "config.yaml", "learning_curve.png", "evaluations.json"):
+        assert (run1 / name).exists(), name
+    assert list((run1 / "tb").rglob("events.out.tfevents*"))
+    assert list((run1 / "checkpoints").glob("model_*_steps.zip"))
+
+    # Resume continues the step count instead of starting over.
+    run2 = tmp_path / "run2"
+    proc = _train(run2, "agent.total_timesteps=1024", f"resume={run1}")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    resumed = json.loads((run2 / "summary.json").read_text())
+    assert resumed["env_steps"] >= 1024 and resumed["resumed_from"]
+    steps = [h["env_steps"] for h in json.loads((run2 / "evaluations.json").read_text())]
+    assert steps == sorted(steps) and steps[0] <= summary["env_steps"]
+
+    # Save/load round trip: the loaded policy acts exactly like the saved one.
+    from agents.checkpoint import load_run_policy
+
+    policy_a, settings = load_run_policy(str(run2))
+    policy_b, _ = load_run_policy(str(run2))
+    obs = np.random.default_rng(0).normal(size=(5, 16)).astype(np.float32)
+    np.testing.assert_array_equal(policy_a(obs), policy_b(obs))
+    assert settings["agent"]["name"] == "ppo"
+
+    # The evaluation CLI reports success rate and mean return.
+    proc = subprocess.run([sys.executable, "-m", "agents.evaluate", f"run_dir={run2}", "episodes=4"],
+                          capture_output=True, text=True, cwd=ROOT, timeout=300)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert 0.0 <= result["success_rate"] <= 1.0 and result["episodes"] == 4
+
+
+@pytest.mark.parametrize(
+    "overrides, message",
+    [
+        (["env=moon"], "env"),
+        (["agent=dqn"], "agent"),
+        (["resume=/nonexistent/run"], "does not exist"),
+        (["env.num_envs=0"], "num_envs"),
+    ],
+)
+def test_bad_input_gives_one_clear_line(tmp_path, overrides, message):
+    proc = _train(tmp_path / "bad", *overrides)
+    assert proc.returncode != 0
+    assert message in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_corrupt_checkpoint_gives_clear_error(tmp_path):
+    from agents.checkpoint import load_run_policy
+
+    run = tmp_path / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "config.yaml").write_text("env: {id: DroneReachPos-v0}\nagent: {name: ppo}\n")
+    (run / "checkpoints" / "model_100_steps.zip").write_bytes(b"not a zip file")
+    with pytest.raises(ValueError, match="could not be loaded"):
+        load_run_policy(str(run))

@@ -93,7 +93,7 @@ def box_sim(n_worlds: int = 2) -> Sim:
         "</worldbody></mujoco>"
     )
     frame = sim.spec.worldbody.add_frame()
-    body = frame.attach_body(box_spec.body("cube"), "", ":0")  # the seeds attach with an empty prefix
+    body = frame.attach_body(box_spec.body("cube"), "obstacle_", ":0")
     body.pos = [1.0, 0.0, 0.5]
     sim.build_mjx()
     sim.build_reset_fn()
@@ -104,7 +104,7 @@ def test_box_added_through_spec_is_in_contacts():
     sim = box_sim(n_worlds=3)
     # Sphere centre 5 mm above the body origin; box face at x = 0.9. Gaps: -2 cm, +8 cm, and a touch from above.
     set_pose(sim, [[0.85, 0.0, 0.5], [0.75, 0.0, 0.5], [1.0, 0.0, 0.6 + RADIUS - 0.005 - 1e-3]])
-    np.testing.assert_array_equal(np.asarray(sim.contacts("cube:0")), [True, False, True])
+    np.testing.assert_array_equal(np.asarray(sim.contacts("obstacle_cube:0")), [True, False, True])
     np.testing.assert_array_equal(np.asarray(sim.contacts("drones"))[:, 0], [True, False, True])
     np.testing.assert_array_equal(np.asarray(sim.contacts()), [True, False, True])
     sim.close()

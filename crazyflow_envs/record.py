@@ -71,17 +71,15 @@ def import_rerun() -> Any:  # noqa: ANN401
 
 
 def check_output_path(path: str | os.PathLike) -> Path:
-    """`path` as a Path after checking that a recording can be written there (the file is created)."""
+    """`path` as a Path after checking that a recording file can be written there (nothing is created)."""
     p = Path(path).expanduser()
     if p.is_dir():
         raise ValueError(f"recording path {str(p)!r} is a directory; give a file name like out.rrd")
     if not p.parent.is_dir():
         raise ValueError(f"cannot write recording {str(p)!r}: folder {str(p.parent)!r} does not exist")
-    try:
-        with p.open("ab"):
-            pass
-    except OSError as e:
-        raise ValueError(f"cannot write recording {str(p)!r}: {e.strerror}") from None
+    target = p if p.exists() else p.parent
+    if not os.access(target, os.W_OK):
+        raise ValueError(f"cannot write recording {str(p)!r}: {str(target)!r} is not writable")
     return p
 
 
@@ -348,12 +346,14 @@ class RecordRollout(VectorWrapper):
         self._new = np.zeros(len(worlds), bool)
         self._length = np.zeros(len(worlds), int)
         self._episode = np.full(len(worlds), -1)
+        self._pending = np.zeros(len(worlds), bool)  # ended at the last step (NextStep resets them in the next)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict]:
         """Reset the env and log the start poses; `options["reset_mask"]` restarts only those worlds."""
         obs, info = self.env.reset(seed=seed, options=options)
         mask = (options or {}).get("reset_mask")
         started = np.ones(len(self._idx), bool) if mask is None or seed is not None else np.asarray(mask)[self._idx]
+        self._pending = self._pending & ~started
         self._start(started)
         self._log({})
         return obs, info
@@ -370,6 +370,9 @@ class RecordRollout(VectorWrapper):
         obs, reward, terminated, truncated, info = out = self.env.step(actions)
         self._steps += 1
         self._length += 1
+        mode = self.env.metadata.get("autoreset_mode")
+        if mode == AutoresetMode.NEXT_STEP:  # worlds that ended at the last step were reset in this one
+            self._start(self._pending)
         term, trunc = _numpy(terminated, self._idx), _numpy(truncated, self._idx)
         success = _numpy(info["is_success"], self._idx)
         for i in np.flatnonzero(term | trunc):
@@ -378,16 +381,14 @@ class RecordRollout(VectorWrapper):
                 f"episode {self._episode[i]} ends after {self._length[i]} steps: {how}, is_success={bool(success[i])}"
             )
             self.recorder.log_event(self._steps, int(self._idx[i]), text)
-        mode = self.env.metadata.get("autoreset_mode")
-        if mode == AutoresetMode.SAME_STEP:
+        if mode == AutoresetMode.SAME_STEP:  # reset at once: this step's pose is the next episode's start
             self._start(term | trunc)
+        self._pending = term | trunc
         if self._steps % self.every == 0:
             frame = {"action": np.asarray(actions, np.float64)[self._idx].reshape(len(self._idx), -1, 4),
                      "reward": _numpy(reward, self._idx), "is_success": success,
                      "reward_terms": {k: _numpy(v, self._idx) for k, v in info["reward_terms"].items()}}  # fmt: skip
             self._log(frame)
-        if mode == AutoresetMode.NEXT_STEP:
-            self._start(term | trunc)
         return out
 
     def _log(self, frame: dict[str, Any]) -> None:

@@ -25,6 +25,7 @@ def record_evaluation(settings: TrainSettings, run_dir: Path, n_worlds: int = 4)
 
     Returns:
         The path of the recording, or None when nothing was recorded.
+
     """
     from agents.checkpoint import load_run_policy
     from crazyflow_envs.policies import make_policy

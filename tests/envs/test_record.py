@@ -112,7 +112,7 @@ def test_poses_and_scalars_equal_env_outputs(reach_pos_recording):
         np.testing.assert_array_equal(trans, np.stack(log["pos"])[:, w, 0].astype(np.float32))
         np.testing.assert_array_equal(quat, np.stack(log["quat"])[:, w, 0].astype(np.float32))
 
-        def scalars(template, **kw):
+        def scalars(template, w=w, **kw):
             return np.array(data[path_of(template, w=w, **kw)]["Scalars:scalars"])
 
         np.testing.assert_array_equal(scalars(record.REWARD)[:, 0], np.stack(log["reward"])[:, w])
@@ -132,10 +132,10 @@ def test_episode_boundaries(reach_pos_recording):
         assert len(ended) >= 2, "the 15-step episodes end at least twice in 40 steps"
         events = data[path_of(record.EVENTS, w=w)]
         texts = [t[0] for t in events["TextLog:text"]]
-        end_steps = [s for s, t in zip(events["step"], texts) if " ends after " in t]
+        end_steps = [s for s, t in zip(events["step"], texts, strict=True) if " ends after " in t]
         assert end_steps == ended.tolist()
         # NextStep autoreset: a world that ended at step t starts its next episode at step t + 1
-        start_steps = [s for s, t in zip(events["step"], texts) if t.endswith(" starts")]
+        start_steps = [s for s, t in zip(events["step"], texts, strict=True) if t.endswith(" starts")]
         assert start_steps == [0] + (ended + 1)[ended < 40].tolist()
         episode = np.array(data[path_of(record.EPISODE, w=w)]["Scalars:scalars"])[:, 0]
         expected = np.searchsorted(np.array(start_steps), np.arange(41), side="right") - 1

@@ -27,12 +27,13 @@ class EvalSuccessCallback(BaseCallback):
         success_threshold: stop training once the success rate reaches it.
         history_path: JSON file the evaluation history is written to after each evaluation.
         history: earlier evaluations (a resumed run continues them).
+
     """
 
     def __init__(
         self, env_id: str, env_kwargs: dict[str, Any], eval_every: int, n_episodes: int, seed: int,
         success_threshold: float, history_path: Path, history: list[dict[str, Any]] | None = None,
-    ):  # fmt: skip
+    ) -> None:  # fmt: skip
         super().__init__()
         self.env_id, self.env_kwargs = env_id, env_kwargs
         self.eval_every, self.n_episodes = eval_every, n_episodes

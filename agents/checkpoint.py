@@ -1,9 +1,9 @@
 """Run-folder layout: where models, normaliser statistics and checkpoints live, and how to load them.
 
-    RUN/config.yaml                   resolved configuration
-    RUN/model.zip, vecnormalize.pkl   final model and observation statistics
-    RUN/checkpoints/model_<N>_steps.zip, model_vecnormalize_<N>_steps.pkl
-    RUN/evaluations.json, summary.json, learning_curve.png, tb/, eval.rrd
+RUN/config.yaml                   resolved configuration
+RUN/model.zip, vecnormalize.pkl   final model and observation statistics
+RUN/checkpoints/model_<N>_steps.zip, model_vecnormalize_<N>_steps.pkl
+RUN/evaluations.json, summary.json, learning_curve.png, tb/, eval.rrd
 """
 
 from __future__ import annotations

@@ -27,6 +27,7 @@ class EnvSettings:
         kwargs: keyword arguments of the env (e.g. dynamics, max_episode_time, ranges).
         norm_obs: normalise observations with running statistics (SB3 VecNormalize).
         norm_reward: normalise rewards by a running return scale.
+
     """
 
     name: str = "reach_pos"
@@ -53,6 +54,7 @@ class AgentSettings:
         activation: hidden activation: tanh, relu, elu or silu.
         log_std_init: initial log standard deviation of the Gaussian policy.
         kwargs: further keyword arguments of the algorithm's constructor.
+
     """
 
     name: str = "ppo"
@@ -91,6 +93,7 @@ class TrainSettings:
         resume: run folder or checkpoint file to continue from; its step count carries on.
         record: record evaluation rollouts with rerun into the run folder.
         torch_threads: threads for PyTorch (0 = PyTorch's default).
+
     """
 
     env: EnvSettings = dataclasses.field(default_factory=EnvSettings)

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import json
 import sys
-from pathlib import Path
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -27,6 +27,7 @@ def evaluate_policy(
         seed: seed of the evaluation envs; use one the training never saw.
         env_kwargs: env keyword arguments (as in training).
         max_steps: step cap (default: the env's episode length + 1).
+
     """
     env = make_sb3_vec_env(env_id, n_episodes, seed=seed, **(env_kwargs or {}))
     cap = max_steps or env.env.cfg.max_episode_steps + 1

@@ -8,7 +8,8 @@ observations flattened to one float32 vector per env (keys in the Dict space's s
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import gymnasium
 import numpy as np
@@ -29,9 +30,10 @@ class SB3VecEnv(VecEnv):
 
     Args:
         env: the batched env; must use autoreset_mode "SameStep".
+
     """
 
-    def __init__(self, env: DroneVecEnv):
+    def __init__(self, env: DroneVecEnv) -> None:
         if env.metadata["autoreset_mode"] != gymnasium.vector.AutoresetMode.SAME_STEP:
             raise ValueError("SB3VecEnv needs a DroneVecEnv with autoreset_mode='SameStep'")
         self.env = env

@@ -28,6 +28,7 @@ class ActionScale:
         max_yaw: yaw at |a| = 1 [rad] (attitude and state control).
         max_offset: position setpoint offset from the current position at |a| = 1 [m] (state control).
         max_torque: body torque at |a| = 1 [N m] (force_torque control).
+
     """
 
     max_tilt: float = float(np.pi / 6)
@@ -51,7 +52,9 @@ def _thrust(params: SimParams, dynamics: Dynamics, a: jax.Array) -> jax.Array:
     return hover + a * half
 
 
-def action_to_command(action: jax.Array, data: SimData, control: Control, dynamics: Dynamics, scale: ActionScale) -> jax.Array:
+def action_to_command(
+    action: jax.Array, data: SimData, control: Control, dynamics: Dynamics, scale: ActionScale
+) -> jax.Array:
     """Command (W, D, k) for the sim's control mode from actions (W, D, 4) clipped to [-1, 1]."""
     a, p = action, data.params
     if control == Control.attitude:

@@ -52,6 +52,7 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
         device: "cpu" or "gpu".
         render_mode: None or "rgb_array".
         **ranges: overrides of the task's reset ranges (see the task's env card).
+
     """
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": ["rgb_array"], "render_fps": 50}
@@ -76,7 +77,7 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
         device: str = "cpu",
         render_mode: str | None = None,
         **ranges: Any,
-    ):
+    ) -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         if isinstance(freq, bool) or not isinstance(freq, (int, np.integer)) or freq <= 0 or sim_freq % freq:
@@ -197,12 +198,15 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
             return jnp.ones(self.num_envs, bool)
         arr = np.asarray(mask)
         if arr.shape != (self.num_envs,) or arr.dtype != bool:
-            raise ValueError(f"options['reset_mask'] must be a bool array of shape ({self.num_envs},), got {arr.dtype} {arr.shape}")
+            raise ValueError(
+                f"options['reset_mask'] must be a bool array of shape ({self.num_envs},), got {arr.dtype} {arr.shape}"
+            )
         return jnp.asarray(arr)
 
     def step(self, actions: Any) -> tuple[Any, Any, Any, Any, dict]:  # noqa: ANN401
         """Step every env with `actions` (num_envs, 4) in [-1, 1]; out-of-range values are clipped,
-        non-finite entries replaced by 0 (hover) and flagged in `info["action_nonfinite"]`."""
+        non-finite entries replaced by 0 (hover) and flagged in `info["action_nonfinite"]`.
+        """
         self._check_open()
         if self._state is None:
             raise RuntimeError("call reset() before step()")
@@ -218,7 +222,9 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
             arr = actions
         else:
             arr = np.asarray(actions)
-            if arr.dtype == object or not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
+            if arr.dtype == object or not (
+                np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)
+            ):
                 raise ValueError(f"actions must be a numeric array of shape {expected}, got dtype {arr.dtype}")
         if tuple(arr.shape) != expected:
             raise ValueError(f"actions must have shape {expected}, got {tuple(arr.shape)}")

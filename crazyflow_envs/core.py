@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -133,7 +134,9 @@ def step(cfg: EnvConfig, state: EnvState, default_sim: SimData, action: jax.Arra
         new = new.replace(done=ended & ~was_done)
         reward = jnp.where(was_done, 0.0, out["reward"])
         terminated, truncated = out["terminated"] & ~was_done, out["truncated"] & ~was_done
-        info = jax.tree.map(lambda x: jnp.where(was_done.reshape((-1,) + (1,) * (x.ndim - 1)), jnp.zeros_like(x), x), info)
+        info = jax.tree.map(
+            lambda x: jnp.where(was_done.reshape((-1,) + (1,) * (x.ndim - 1)), jnp.zeros_like(x), x), info
+        )
         return new, (observe(cfg, new), reward, terminated, truncated, info)
     if cfg.autoreset_mode == SAME_STEP:
         final_obs = {k: jnp.nan_to_num(v) for k, v in observe(cfg, stepped).items()}

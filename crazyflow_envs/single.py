@@ -22,9 +22,10 @@ class SingleDroneEnv(gymnasium.Env):
     Args:
         vector_env_cls: the batched task env class.
         **kwargs: forwarded to it (everything but `num_envs` and `autoreset_mode`).
+
     """
 
-    def __init__(self, vector_env_cls: type[DroneVecEnv], render_mode: str | None = None, **kwargs: Any):
+    def __init__(self, vector_env_cls: type[DroneVecEnv], render_mode: str | None = None, **kwargs: Any) -> None:
         for key in ("num_envs", "autoreset_mode", "jax_outputs"):
             if key in kwargs:
                 raise ValueError(f"{key} cannot be set for a single env; use gymnasium.make_vec for batches")

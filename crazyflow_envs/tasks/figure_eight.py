@@ -11,7 +11,7 @@ import numpy as np
 from gymnasium import spaces
 
 from crazyflow_envs.base import DroneVecEnv
-from crazyflow_envs.tasks.task import POS_LIMIT, Ranges, Task, box, TaskState, common_terms, sample_start_state
+from crazyflow_envs.tasks.task import POS_LIMIT, Ranges, Task, TaskState, box, common_terms, sample_start_state
 from sim.state import SimData
 
 
@@ -30,6 +30,7 @@ class FigureEightTask(Task):
         n_samples: number of upcoming reference points in the observation.
         samples_dt: time between those points [s].
         success_error: mean tracking error over the episode that counts as success [m].
+
     """
 
     bounds: tuple[float, float] = (2.0, 2.0)
@@ -85,7 +86,7 @@ class FigureEightTask(Task):
         self, prev: SimData, sim: SimData, task_state: TaskState, action: jax.Array, prev_action: jax.Array,
         crash: jax.Array,
     ) -> dict[str, jax.Array]:  # fmt: skip
-        """tracking exp(-2 e), precision exp(-(e / success_error)^2), plus common terms."""
+        """Tracking exp(-2 e), precision exp(-(e / success_error)^2), plus common terms."""
         steps = sim.core.steps[:, 0] * self.env_freq // sim.core.freq
         err = jnp.linalg.norm(sim.states.pos[:, 0] - self._reference(steps), axis=-1)
         return {
@@ -127,18 +128,21 @@ class FigureEightEnv(DroneVecEnv):
     Arguments:
         `trajectory_time` [s], `n_samples`, `samples_dt` [s]; ranges `pos_min`, `pos_max`,
         `vel_min`, `vel_max`, `max_start_angle`.
+
     """
 
     def __init__(
         self, num_envs: int = 1, trajectory_time: float = 10.0, n_samples: int = 10, samples_dt: float = 0.1,
         max_episode_time: float | None = None, **kwargs: Any,
-    ):  # fmt: skip
+    ) -> None:  # fmt: skip
         if not trajectory_time > 0:
             raise ValueError(f"trajectory_time must be > 0 s, got {trajectory_time!r}")
         if isinstance(n_samples, bool) or not isinstance(n_samples, int) or n_samples < 1:
             raise ValueError(f"n_samples must be an integer >= 1, got {n_samples!r}")
         if not samples_dt > 0:
             raise ValueError(f"samples_dt must be > 0 s, got {samples_dt!r}")
-        task = FigureEightTask(trajectory_time=float(trajectory_time), n_samples=n_samples, samples_dt=float(samples_dt))
+        task = FigureEightTask(
+            trajectory_time=float(trajectory_time), n_samples=n_samples, samples_dt=float(samples_dt)
+        )
         max_episode_time = trajectory_time if max_episode_time is None else max_episode_time
         super().__init__(task, num_envs, max_episode_time=max_episode_time, **kwargs)

@@ -11,7 +11,7 @@ import numpy as np
 from gymnasium import spaces
 
 from crazyflow_envs.base import DroneVecEnv
-from crazyflow_envs.tasks.task import POS_LIMIT, Ranges, Task, box, TaskState, common_terms, sample_start_state
+from crazyflow_envs.tasks.task import POS_LIMIT, Ranges, Task, TaskState, box, common_terms, sample_start_state
 from sim.state import SimData
 
 
@@ -22,6 +22,7 @@ class LandingTask(Task):
     Attributes:
         pad_radius: horizontal distance to the pad centre that counts as on the pad [m].
         max_touchdown_speed: downward speed at touchdown that counts as gentle [m/s].
+
     """
 
     crash_on_floor: bool = False
@@ -87,7 +88,7 @@ class LandingTask(Task):
         self, prev: SimData, sim: SimData, task_state: TaskState, action: jax.Array, prev_action: jax.Array,
         crash: jax.Array,
     ) -> dict[str, jax.Array]:  # fmt: skip
-        """distance exp(-2 d), speed |v|, landed, plus common terms.
+        """Distance exp(-2 d), speed |v|, landed, plus common terms.
 
         `landed` is the number of steps left in the episode when the drone lands on the pad: the
         landed state is absorbing, so it is worth the per-step reward it would keep earning.
@@ -132,7 +133,8 @@ class LandingEnv(DroneVecEnv):
     Arguments:
         Ranges: `pos_min`, `pos_max`, `vel_min`, `vel_max`, `max_start_angle` (as `ReachPosEnv`),
         `pad_min`, `pad_max` (horizontal pad box, default [-0.5,-0.5]..[0.5,0.5] m).
+
     """
 
-    def __init__(self, num_envs: int = 1, **kwargs: Any):
+    def __init__(self, num_envs: int = 1, **kwargs: Any) -> None:
         super().__init__(LandingTask(), num_envs, **kwargs)

@@ -11,7 +11,7 @@ import numpy as np
 from gymnasium import spaces
 
 from crazyflow_envs.base import DroneVecEnv
-from crazyflow_envs.tasks.task import POS_LIMIT, Ranges, Task, box, TaskState, common_terms, sample_start_state
+from crazyflow_envs.tasks.task import POS_LIMIT, Ranges, Task, TaskState, box, common_terms, sample_start_state
 from sim.state import SimData
 
 
@@ -23,6 +23,7 @@ class ReachPosTask(Task):
         success_radius: distance to the goal that counts as reached [m].
         success_speed: speed below which the drone counts as holding [m/s].
         hold_time: how long the drone must hold the goal for success [s].
+
     """
 
     success_radius: float = 0.1
@@ -55,7 +56,9 @@ class ReachPosTask(Task):
     def reset(self, key: jax.Array, sim: SimData, task_state: TaskState, ranges: Ranges) -> tuple[SimData, TaskState]:
         """Random start state and goal."""
         k_start, k_goal = jax.random.split(key)
-        goal = jax.random.uniform(k_goal, task_state["goal"].shape, task_state["goal"].dtype, ranges["goal_min"], ranges["goal_max"])
+        goal = jax.random.uniform(
+            k_goal, task_state["goal"].shape, task_state["goal"].dtype, ranges["goal_min"], ranges["goal_max"]
+        )
         return sample_start_state(k_start, sim, ranges), {"goal": goal, "hold": jnp.zeros_like(task_state["hold"])}
 
     def observe(self, sim: SimData, task_state: TaskState, steps: jax.Array) -> dict[str, jax.Array]:
@@ -73,7 +76,7 @@ class ReachPosTask(Task):
         self, prev: SimData, sim: SimData, task_state: TaskState, action: jax.Array, prev_action: jax.Array,
         crash: jax.Array,
     ) -> dict[str, jax.Array]:  # fmt: skip
-        """distance exp(-2 d), precision exp(-(d / success_radius)^2), speed |v|, plus common terms."""
+        """Distance exp(-2 d), precision exp(-(d / success_radius)^2), speed |v|, plus common terms."""
         dist = jnp.linalg.norm(sim.states.pos[:, 0] - task_state["goal"], axis=-1)
         return {
             "distance": jnp.exp(-2.0 * dist),
@@ -118,7 +121,8 @@ class ReachPosEnv(DroneVecEnv):
         default [-1,-1,1]..[1,1,2] m), `vel_min`, `vel_max` (default +-0.5 m/s),
         `max_start_angle` (default 0.2 rad), `goal_min`, `goal_max` (default [-1,-1,0.5]..[1,1,1.5] m).
         Everything else as `DroneVecEnv`.
+
     """
 
-    def __init__(self, num_envs: int = 1, **kwargs: Any):
+    def __init__(self, num_envs: int = 1, **kwargs: Any) -> None:
         super().__init__(ReachPosTask(), num_envs, **kwargs)

@@ -11,7 +11,7 @@ import numpy as np
 from gymnasium import spaces
 
 from crazyflow_envs.base import DroneVecEnv
-from crazyflow_envs.tasks.task import VEL_LIMIT, Ranges, Task, box, TaskState, common_terms, sample_start_state
+from crazyflow_envs.tasks.task import VEL_LIMIT, Ranges, Task, TaskState, box, common_terms, sample_start_state
 from sim.state import SimData
 
 
@@ -22,6 +22,7 @@ class ReachVelTask(Task):
     Attributes:
         success_error: velocity error that counts as tracking [m/s].
         hold_time: how long the error must stay below `success_error` for success [s].
+
     """
 
     bounds: tuple[float, float] = (8.0, 6.0)
@@ -57,7 +58,10 @@ class ReachVelTask(Task):
         k_start, k_goal = jax.random.split(key)
         tv = task_state["target_vel"]
         target = jax.random.uniform(k_goal, tv.shape, tv.dtype, ranges["target_vel_min"], ranges["target_vel_max"])
-        return sample_start_state(k_start, sim, ranges), {"target_vel": target, "hold": jnp.zeros_like(task_state["hold"])}
+        return sample_start_state(k_start, sim, ranges), {
+            "target_vel": target,
+            "hold": jnp.zeros_like(task_state["hold"]),
+        }
 
     def observe(self, sim: SimData, task_state: TaskState, steps: jax.Array) -> dict[str, jax.Array]:
         """Velocity error."""
@@ -72,7 +76,7 @@ class ReachVelTask(Task):
         self, prev: SimData, sim: SimData, task_state: TaskState, action: jax.Array, prev_action: jax.Array,
         crash: jax.Array,
     ) -> dict[str, jax.Array]:  # fmt: skip
-        """velocity exp(-e), precision exp(-(e / success_error)^2), plus common terms."""
+        """Velocity exp(-e), precision exp(-(e / success_error)^2), plus common terms."""
         err = jnp.linalg.norm(sim.states.vel[:, 0] - task_state["target_vel"], axis=-1)
         return {
             "velocity": jnp.exp(-err),
@@ -112,7 +116,8 @@ class ReachVelEnv(DroneVecEnv):
     Arguments:
         Ranges: `pos_min`, `pos_max` (default [-1,-1,1.5]..[1,1,2.5] m), `vel_min`, `vel_max`,
         `max_start_angle`, `target_vel_min`, `target_vel_max` (default [-1,-1,-0.3]..[1,1,0.3] m/s).
+
     """
 
-    def __init__(self, num_envs: int = 1, **kwargs: Any):
+    def __init__(self, num_envs: int = 1, **kwargs: Any) -> None:
         super().__init__(ReachVelTask(), num_envs, **kwargs)

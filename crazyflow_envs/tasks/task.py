@@ -40,6 +40,8 @@ def base_obs_space() -> dict[str, spaces.Box]:
         "vel": box(VEL_LIMIT, 3),
         "ang_vel": box(ANG_VEL_LIMIT, 3),
     }
+
+
 TaskState = Any  # a pytree of (W, ...) arrays
 
 
@@ -55,6 +57,7 @@ class Task:
         floor_crash_speed: downward speed at touchdown above which the drone crashed [m/s].
         crash_on_floor: any floor contact terminates (tasks that never land).
         weights: reward-term weights, as (name, weight) pairs.
+
     """
 
     env_freq: int = 50

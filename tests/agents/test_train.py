@@ -19,7 +19,6 @@ ENVS = sorted(p.stem for p in (ROOT / "configs" / "env").glob("*.yaml"))
 AGENTS = sorted(p.stem for p in (ROOT / "configs" / "agent").glob("*.yaml"))
 
 sys.path.insert(0, str(ROOT))
-import train  # noqa: E402  (registers the structured configs)
 
 
 def _compose(overrides):

@@ -33,7 +33,13 @@ def test_terminal_observation_and_time_limit_flag():
 
 def test_crash_is_not_a_time_limit():
     env = make_sb3_vec_env(
-        "DroneReachPos-v0", N, seed=0, pos_min=[0, 0, 0.05], pos_max=[0, 0, 0.05], vel_min=[0, 0, 0], vel_max=[0, 0, 0],
+        "DroneReachPos-v0",
+        N,
+        seed=0,
+        pos_min=[0, 0, 0.05],
+        pos_max=[0, 0, 0.05],
+        vel_min=[0, 0, 0],
+        vel_max=[0, 0, 0],
         max_start_angle=0.0,
     )
     env.reset()

@@ -40,7 +40,7 @@ def test_nan_action_in_one_env_changes_no_other_env(env):
     bad[1, 2] = np.nan
     bad[2, 0] = np.inf
     out = [env.step(bad) for _ in range(5)]
-    for (obs, *_), ref_obs in zip(out, ref):
+    for (obs, *_), ref_obs in zip(out, ref, strict=False):
         for k in obs:
             np.testing.assert_array_equal(obs[k][[0, 3]], ref_obs[k][[0, 3]])
             assert np.all(np.isfinite(obs[k]))

@@ -33,7 +33,9 @@ def test_reach_pos_terms_on_hand_built_state():
     action = jnp.zeros((3, 4))
     terms = task.reward_terms(state.sim, state.sim, state.task, action, action, jnp.zeros(3, bool))
     np.testing.assert_allclose(terms["distance"], np.exp(-2 * np.array([0, 0.05, 1.0])), rtol=1e-5)
-    np.testing.assert_allclose(terms["precision"], np.exp(-((np.array([0, 0.05, 1.0]) / 0.1) ** 2)), rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(
+        terms["precision"], np.exp(-((np.array([0, 0.05, 1.0]) / 0.1) ** 2)), rtol=1e-5, atol=1e-7
+    )
     np.testing.assert_allclose(terms["speed"], [0, 0.1, 3.0], rtol=1e-5)
     np.testing.assert_allclose(terms["crash"], [0, 0, 0])
     # Hold counter and success: 25 steps (0.5 s at 50 Hz) inside the radius at low speed.
@@ -93,7 +95,9 @@ def test_figure_eight_success_on_mean_error():
     np.testing.assert_array_equal(task.success(env.state.sim, ts, steps, done), [True, False, False])
 
 
-@pytest.mark.parametrize("env_id", ["DroneReachPos-v0", "DroneReachVel-v0", "DroneLanding-v0", "DroneFigureEightTrajectory-v0"])
+@pytest.mark.parametrize(
+    "env_id", ["DroneReachPos-v0", "DroneReachVel-v0", "DroneLanding-v0", "DroneFigureEightTrajectory-v0"]
+)
 def test_reward_is_weighted_sum_of_terms(env_id):
     env = gymnasium.make_vec(env_id, num_envs=3, reward_weights={"crash": -3.0})
     env.reset(seed=0)

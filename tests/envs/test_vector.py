@@ -40,7 +40,7 @@ def test_episode_length_limit_truncates():
     env = gymnasium.make_vec("DroneReachPos-v0", num_envs=N, max_episode_time=0.2)  # 10 steps
     env.reset(seed=0)
     zero = np.zeros((N, 4), np.float32)
-    for i in range(9):
+    for _i in range(9):
         _, _, term, trunc, _ = env.step(zero)
         assert not trunc.any()
     _, _, term, trunc, _ = env.step(zero)
@@ -101,8 +101,8 @@ def test_same_seed_same_1000_step_trajectory(mode):
         return trace
 
     a, b = run(), run()
-    for x, y in zip(a, b):
-        for lx, ly in zip(jax.tree.leaves(x), jax.tree.leaves(y)):
+    for x, y in zip(a, b, strict=False):
+        for lx, ly in zip(jax.tree.leaves(x), jax.tree.leaves(y), strict=False):
             np.testing.assert_array_equal(lx, ly)
 
 

@@ -23,6 +23,9 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from crazyflow_envs.swarm import BatchedSwarmEnv
 
+#: `env.name` of the training config that selects the swarm (configs/env/swarm.yaml).
+SWARM_ENV_NAME = "swarm"
+
 
 class SwarmSB3VecEnv(VecEnv):
     """SB3 view of a `BatchedSwarmEnv` with autoreset: num_envs = num_worlds * n_drones.
@@ -196,8 +199,7 @@ class SwarmEvalCallback(BaseCallback):
         from agents.evaluate import sb3_policy
 
         self._t0 = self._t0 or time.perf_counter()
-        vec_norm = self.model.get_vec_normalize_env()
-        policy = sb3_policy(self.model, vec_norm.obs_rms if vec_norm is not None else None)
+        policy = sb3_policy(self.model, self.model.get_vec_normalize_env())
         result = evaluate_swarm(policy, self.n_episodes, self.eval_seed, self.env_kwargs)
         entry = result | {"env_steps": int(self.model.num_timesteps), "wall_s": time.perf_counter() - self._t0}
         self.history.append(entry)

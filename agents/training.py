@@ -17,12 +17,17 @@ from agents.checkpoint import CHECKPOINT_PREFIX, resolve_checkpoint, vecnormaliz
 from agents.config import TrainSettings
 from agents.factory import check_algorithm_kwargs, load_algorithm, make_algorithm
 from agents.plots import plot_learning_curve
+from agents.swarm_vec_env import SWARM_ENV_NAME, SwarmEvalCallback, make_swarm_sb3_vec_env
 from agents.vec_env import make_sb3_vec_env
 
 
 def _make_env(settings: TrainSettings, resume_stats: Path | None) -> VecNormalize | VecMonitor:
     env_cfg = settings.env
-    venv = VecMonitor(make_sb3_vec_env(env_cfg.id, env_cfg.num_envs, seed=settings.seed, **env_cfg.kwargs))
+    if env_cfg.name == SWARM_ENV_NAME:  # PettingZoo swarm: num_envs worlds, one SB3 entry per (world, drone)
+        base = make_swarm_sb3_vec_env(env_cfg.num_envs, seed=settings.seed, **env_cfg.kwargs)
+    else:
+        base = make_sb3_vec_env(env_cfg.id, env_cfg.num_envs, seed=settings.seed, **env_cfg.kwargs)
+    venv = VecMonitor(base)
     if not (env_cfg.norm_obs or env_cfg.norm_reward):
         return venv
     if resume_stats is not None and resume_stats.exists():
@@ -59,7 +64,8 @@ def train_sb3(settings: TrainSettings, run_dir: Path) -> dict[str, Any]:
     else:
         model = make_algorithm(settings.agent, env, settings.seed, tensorboard_log=str(run_dir / "tb"))
 
-    evaluator = EvalSuccessCallback(
+    evaluator_cls = SwarmEvalCallback if settings.env.name == SWARM_ENV_NAME else EvalSuccessCallback
+    evaluator = evaluator_cls(
         settings.env.id, settings.env.kwargs, settings.eval_every, settings.eval_episodes, settings.seed,
         settings.success_threshold, run_dir / "evaluations.json", history,
     )  # fmt: skip

@@ -218,3 +218,27 @@ class SwarmEvalCallback(BaseCallback):
             return True
         self._last_eval = self.model.num_timesteps
         return self.evaluate()["success_rate"] < self.success_threshold
+
+
+def main(argv: list[str]) -> int:
+    """CLI: `python -m agents.swarm_vec_env run_dir=PATH [episodes=N] [seed=S]`: trained vs zero-action, as JSON."""
+    import json
+    import sys
+
+    from agents.checkpoint import load_run_policy
+
+    args = dict(a.split("=", 1) for a in argv if "=" in a)
+    if "run_dir" not in args or set(args) - {"run_dir", "episodes", "seed"}:
+        print("usage: python -m agents.swarm_vec_env run_dir=PATH [episodes=N] [seed=S]", file=sys.stderr)
+        return 2
+    policy, settings = load_run_policy(args["run_dir"])
+    kwargs, n, seed = settings["env"].get("kwargs") or {}, int(args.get("episodes", 100)), int(args.get("seed", 2**20))
+    for name, pol in (("trained", policy), ("zero_action", lambda o: np.zeros((len(o), 4), np.float32))):
+        print(json.dumps({"policy": name, "seed": seed} | evaluate_swarm(pol, n, seed, kwargs)), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(main(sys.argv[1:]))

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import crazyflow_envs  # noqa: F401
-from crazyflow_envs import record
+from crazyflow_envs import record, recorder
 from crazyflow_envs.record import RecordRollout
 from crazyflow_envs.tasks.figure_eight import figure_eight
 
@@ -84,29 +84,29 @@ def test_entities_per_world_and_drone(reach_pos_recording):
     terms = set(log["terms"][0])
     assert terms == {"distance", "precision", "speed", "spin", "action_rate", "crash"}
     for w in (0, 2):
-        expected = [record.DRONE, record.DRONE_BODY, record.DRONE_ARMS, record.DRONE_ROTORS, record.TRAIL,
-                    record.ACTION, record.GOAL, record.REWARD, record.SUCCESS, record.EPISODE, record.EVENTS,
-                    record.BOUNDS]  # fmt: skip
-        expected += [record.REWARD_TERM.replace("{term}", t) for t in terms]
+        r = recorder
+        expected = [r.DRONE, r.DRONE_BODY, r.DRONE_ARMS, r.DRONE_ROTORS, r.TRAIL, r.ACTION, r.GOAL, r.REWARD,
+                    r.SUCCESS, r.EPISODE, r.EVENTS, r.BOUNDS]  # fmt: skip
+        expected += [recorder.REWARD_TERM.replace("{term}", t) for t in terms]
         for template in expected:
             assert path_of(template, w=w, d=0) in data, template
     assert not [e for e in data if e.startswith("/world_1")], "world 1 was not asked for"
-    assert "/" + record.FLOOR in data
+    assert "/" + recorder.FLOOR in data
 
 
 def test_row_counts_and_timelines(reach_pos_recording):
     data, log, env = reach_pos_recording
-    pose = data[path_of(record.DRONE, w=2, d=0)]
+    pose = data[path_of(recorder.DRONE, w=2, d=0)]
     assert pose["step"] == list(range(41))  # the reset and 40 steps
     np.testing.assert_allclose(np.array(pose["sim_time"]) / NS, np.arange(41) / env.freq, atol=1e-9)
-    for template in (record.REWARD, record.SUCCESS, record.ACTION):
+    for template in (recorder.REWARD, recorder.SUCCESS, recorder.ACTION):
         assert data[path_of(template, w=2, d=0)]["step"] == list(range(1, 41))
 
 
 def test_poses_and_scalars_equal_env_outputs(reach_pos_recording):
     data, log, _ = reach_pos_recording
     for w in (0, 2):
-        pose = data[path_of(record.DRONE, w=w, d=0)]
+        pose = data[path_of(recorder.DRONE, w=w, d=0)]
         trans = np.array([row[0] for row in pose["Transform3D:translation"]])
         quat = np.array([row[0] for row in pose["Transform3D:quaternion"]])
         np.testing.assert_array_equal(trans, np.stack(log["pos"])[:, w, 0].astype(np.float32))
@@ -115,13 +115,13 @@ def test_poses_and_scalars_equal_env_outputs(reach_pos_recording):
         def scalars(template, w=w, **kw):
             return np.array(data[path_of(template, w=w, **kw)]["Scalars:scalars"])
 
-        np.testing.assert_array_equal(scalars(record.REWARD)[:, 0], np.stack(log["reward"])[:, w])
-        np.testing.assert_array_equal(scalars(record.SUCCESS)[:, 0], np.stack(log["success"])[:, w])
-        np.testing.assert_array_equal(scalars(record.ACTION, d=0), np.stack(log["action"])[:, w])
+        np.testing.assert_array_equal(scalars(recorder.REWARD)[:, 0], np.stack(log["reward"])[:, w])
+        np.testing.assert_array_equal(scalars(recorder.SUCCESS)[:, 0], np.stack(log["success"])[:, w])
+        np.testing.assert_array_equal(scalars(recorder.ACTION, d=0), np.stack(log["action"])[:, w])
         for term in log["terms"][0]:
-            got = scalars(record.REWARD_TERM.replace("{term}", term))[:, 0]
+            got = scalars(recorder.REWARD_TERM.replace("{term}", term))[:, 0]
             np.testing.assert_array_equal(got, np.stack([t[term] for t in log["terms"]])[:, w], err_msg=term)
-        goals = np.array([row[0] for row in data[path_of(record.GOAL, w=w)]["Points3D:positions"]])
+        goals = np.array([row[0] for row in data[path_of(recorder.GOAL, w=w)]["Points3D:positions"]])
         np.testing.assert_array_equal(goals[1:], np.stack([np.asarray(t["goal"]) for t in log["task"]])[:, w])
 
 
@@ -130,25 +130,25 @@ def test_episode_boundaries(reach_pos_recording):
     for w in (0, 2):
         ended = np.flatnonzero(np.stack(log["term"])[:, w] | np.stack(log["trunc"])[:, w]) + 1  # steps
         assert len(ended) >= 2, "the 15-step episodes end at least twice in 40 steps"
-        events = data[path_of(record.EVENTS, w=w)]
+        events = data[path_of(recorder.EVENTS, w=w)]
         texts = [t[0] for t in events["TextLog:text"]]
         end_steps = [s for s, t in zip(events["step"], texts, strict=True) if " ends after " in t]
         assert end_steps == ended.tolist()
         # NextStep autoreset: a world that ended at step t starts its next episode at step t + 1
         start_steps = [s for s, t in zip(events["step"], texts, strict=True) if t.endswith(" starts")]
         assert start_steps == [0] + (ended + 1)[ended < 40].tolist()
-        episode = np.array(data[path_of(record.EPISODE, w=w)]["Scalars:scalars"])[:, 0]
+        episode = np.array(data[path_of(recorder.EPISODE, w=w)]["Scalars:scalars"])[:, 0]
         expected = np.searchsorted(np.array(start_steps), np.arange(41), side="right") - 1
         np.testing.assert_array_equal(episode, expected)
         # the trail restarts with each episode
-        lengths = [len(row[0]) for row in data[path_of(record.TRAIL, w=w, d=0)]["LineStrips3D:strips"]]
+        lengths = [len(row[0]) for row in data[path_of(recorder.TRAIL, w=w, d=0)]["LineStrips3D:strips"]]
         since_start = np.arange(41) - np.array(start_steps)[expected] + 1
         np.testing.assert_array_equal(lengths, since_start)
 
 
 def test_trail_is_the_path_since_the_episode_start(reach_pos_recording):
     data, log, _ = reach_pos_recording
-    strips = data[path_of(record.TRAIL, w=0, d=0)]["LineStrips3D:strips"]
+    strips = data[path_of(recorder.TRAIL, w=0, d=0)]["LineStrips3D:strips"]
     pos = np.stack(log["pos"])[:, 0, 0].astype(np.float32)
     last = np.array(strips[10][0])
     np.testing.assert_array_equal(last, pos[11 - len(last) : 11])
@@ -158,17 +158,17 @@ def test_every_and_trail_length(tmp_path):
     env = gymnasium.make_vec("DroneReachPos-v0", num_envs=2)
     run(env, tmp_path / "a.rrd", steps=12, worlds=(1,), every=3, trail_length=2)
     data = read_rrd(tmp_path / "a.rrd")
-    assert data[path_of(record.DRONE, w=1, d=0)]["step"] == [0, 3, 6, 9, 12]
-    assert data[path_of(record.REWARD, w=1)]["step"] == [3, 6, 9, 12]
-    assert [len(r[0]) for r in data[path_of(record.TRAIL, w=1, d=0)]["LineStrips3D:strips"]] == [1, 2, 2, 2, 2]
+    assert data[path_of(recorder.DRONE, w=1, d=0)]["step"] == [0, 3, 6, 9, 12]
+    assert data[path_of(recorder.REWARD, w=1)]["step"] == [3, 6, 9, 12]
+    assert [len(r[0]) for r in data[path_of(recorder.TRAIL, w=1, d=0)]["LineStrips3D:strips"]] == [1, 2, 2, 2, 2]
 
 
 @pytest.mark.parametrize(
     ("env_id", "templates"),
     [
-        ("DroneLanding-v0", [record.PAD, record.GOAL]),
-        ("DroneReachVel-v0", [record.TARGET_VEL]),
-        ("DroneFigureEightTrajectory-v0", [record.REFERENCE, record.REFERENCE_NOW]),
+        ("DroneLanding-v0", [recorder.PAD, recorder.GOAL]),
+        ("DroneReachVel-v0", [recorder.TARGET_VEL]),
+        ("DroneFigureEightTrajectory-v0", [recorder.REFERENCE, recorder.REFERENCE_NOW]),
     ],
 )
 def test_task_targets(tmp_path, env_id, templates):
@@ -178,13 +178,13 @@ def test_task_targets(tmp_path, env_id, templates):
     for template in templates:
         assert path_of(template, w=1, d=0) in data, template
     if env_id == "DroneFigureEightTrajectory-v0":
-        now = np.array([r[0] for r in data[path_of(record.REFERENCE_NOW, w=1)]["Points3D:positions"]])
+        now = np.array([r[0] for r in data[path_of(recorder.REFERENCE_NOW, w=1)]["Points3D:positions"]])
         period = env.unwrapped.cfg.task.trajectory_time
         np.testing.assert_allclose(now, np.asarray(figure_eight(np.arange(6) / env.unwrapped.freq, period)), atol=1e-6)
-        lap = np.array(data[path_of(record.REFERENCE, w=1)]["LineStrips3D:strips"][0][0])
+        lap = np.array(data[path_of(recorder.REFERENCE, w=1)]["LineStrips3D:strips"][0][0])
         assert lap.shape == (201, 3)
     if env_id == "DroneLanding-v0":
-        pads = np.array([r[0] for r in data[path_of(record.PAD, w=1)]["Ellipsoids3D:centers"]])
+        pads = np.array([r[0] for r in data[path_of(recorder.PAD, w=1)]["Ellipsoids3D:centers"]])
         np.testing.assert_array_equal(pads[1:], np.stack([np.asarray(t["pad"]) for t in log["task"]])[:, 1])
 
 
@@ -245,7 +245,7 @@ def test_cli_hover_holds_the_start(tmp_path, capsys):
     assert "rerun " + str(path) in capsys.readouterr().out
     data = read_rrd(path)
     for w in range(3):
-        trans = np.array([row[0] for row in data[path_of(record.DRONE, w=w, d=0)]["Transform3D:translation"]])
+        trans = np.array([row[0] for row in data[path_of(recorder.DRONE, w=w, d=0)]["Transform3D:translation"]])
         assert len(trans) == 61
         # starts move at up to 0.5 m/s; the controller brings them back within a few centimetres
         assert np.abs(trans - trans[0]).max() < 0.1
@@ -259,6 +259,58 @@ def test_cli_zero_policy_drifts_unlike_hover(tmp_path):
         == 0
     )
     data = read_rrd(path)
-    drift = [np.linalg.norm(np.subtract(*[data[path_of(record.DRONE, w=w, d=0)]["Transform3D:translation"][i][0]
+    drift = [np.linalg.norm(np.subtract(*[data[path_of(recorder.DRONE, w=w, d=0)]["Transform3D:translation"][i][0]
                                           for i in (-1, 0)])) for w in range(3)]  # fmt: skip
     assert max(drift) > 0.1  # so the hover test above measures the controller, not an easy start
+
+
+def test_swarm_batched_recording(tmp_path):
+    swarm = pytest.importorskip("crazyflow_envs.swarm")
+    env = swarm.BatchedSwarmEnv(3, 4, max_episode_time=0.2)  # 10-step episodes, reset in the same step
+    rec = record.RecordSwarmRollout(env, tmp_path / "s.rrd", worlds=(0, 2))
+    rec.reset(seed=0)
+    rng = np.random.default_rng(0)
+    rewards, slots, done, terms = [], [np.asarray(env.state.slots)], [], []
+    for _ in range(15):
+        _, reward, _, _, info = rec.step(rng.uniform(-0.2, 0.2, (3, 4, 4)).astype(np.float32))
+        rewards.append(reward)
+        slots.append(np.asarray(env.state.slots))
+        done.append(info["world_done"])
+        terms.append(info["reward_terms"])
+    rec.close()
+    data = read_rrd(tmp_path / "s.rrd")
+    for w in (0, 2):
+        for d in range(4):
+            for template in (recorder.DRONE, recorder.TRAIL, recorder.ACTION):
+                assert len(data[path_of(template, w=w, d=d)]["step"]) == (15 if template == recorder.ACTION else 16)
+        np.testing.assert_array_equal(
+            np.array(data[path_of(recorder.REWARD, w=w)]["Scalars:scalars"]), np.stack(rewards)[:, w]
+        )  # one series per drone
+        term = next(iter(terms[0]))
+        got = np.array(data[path_of(recorder.REWARD_TERM.replace("{term}", term), w=w)]["Scalars:scalars"])
+        np.testing.assert_array_equal(got, np.stack([t[term] for t in terms])[:, w])
+        goals = np.array(data[path_of(recorder.GOAL, w=w)]["Points3D:positions"])
+        np.testing.assert_array_equal(goals, np.stack(slots)[:, w].astype(np.float32))
+        events = data[path_of(recorder.EVENTS, w=w)]
+        ends = [s for s, t in zip(events["step"], events["TextLog:text"], strict=True) if " ends after " in t[0]]
+        assert ends == (np.flatnonzero(np.stack(done)[:, w]) + 1).tolist() == [10]
+    assert not [e for e in data if e.startswith("/world_1")]
+
+
+def test_swarm_parallel_recording(tmp_path):
+    swarm = pytest.importorskip("crazyflow_envs.swarm")
+    env = swarm.SwarmEnv(n_drones=3, max_episode_time=0.1)
+    rec = record.RecordSwarmRollout(env, tmp_path / "p.rrd")
+    rec.reset(seed=1)
+    rewards = []
+    while rec.agents:  # attributes are forwarded to the PettingZoo env
+        _, reward, *_ = rec.step({a: np.zeros(4, np.float32) for a in rec.agents})
+        rewards.append([reward[a] for a in env.possible_agents])
+    rec.close()
+    data = read_rrd(tmp_path / "p.rrd")
+    np.testing.assert_array_equal(np.array(data[path_of(recorder.REWARD, w=0)]["Scalars:scalars"]), rewards)
+    assert [t[0] for t in data[path_of(recorder.EVENTS, w=0)]["TextLog:text"]][-1].startswith(
+        "episode 0 ends after 5 steps"
+    )
+    with pytest.raises(ValueError, match="worlds"):
+        record.RecordSwarmRollout(env, tmp_path / "q.rrd", worlds=(1,))

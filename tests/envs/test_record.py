@@ -314,3 +314,61 @@ def test_swarm_parallel_recording(tmp_path):
     )
     with pytest.raises(ValueError, match="worlds"):
         record.RecordSwarmRollout(env, tmp_path / "q.rrd", worlds=(1,))
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    """A run folder as train.py leaves it: config.yaml and an (untrained) PPO model.zip."""
+    pytest.importorskip("stable_baselines3")
+    import yaml
+    from stable_baselines3 import PPO
+
+    from agents.vec_env import make_sb3_vec_env
+
+    folder = tmp_path_factory.mktemp("run")
+    config = {"env": {"id": "DroneReachPos-v0", "num_envs": 2, "kwargs": {"max_episode_time": 0.2}},
+              "agent": {"name": "ppo"}}  # fmt: skip
+    (folder / "config.yaml").write_text(yaml.safe_dump(config))
+    venv = make_sb3_vec_env("DroneReachPos-v0", 2, seed=0, max_episode_time=0.2)
+    PPO("MlpPolicy", venv, n_steps=8, batch_size=16, seed=0, device="cpu").save(folder / "model.zip")
+    venv.close()
+    return folder
+
+
+def test_record_evaluation_writes_eval_rrd(run_dir):
+    from agents.config import EnvSettings, TrainSettings
+    from agents.recording import record_evaluation
+
+    settings = TrainSettings(env=EnvSettings(id="DroneReachPos-v0", num_envs=2, kwargs={"max_episode_time": 0.2}))
+    path = record_evaluation(settings, run_dir)
+    assert path == run_dir / "eval.rrd"
+    data = read_rrd(path)
+    for w in range(4):
+        events = [t[0] for t in data[path_of(recorder.EVENTS, w=w)]["TextLog:text"]]
+        assert events[0] == "episode 0 starts" and events[-1].startswith("episode 0 ends after 10 steps")
+        assert data[path_of(recorder.DRONE, w=w, d=0)]["step"] == list(range(11))  # stops after one episode
+
+
+def test_cli_trained_policy(run_dir, tmp_path):
+    from agents.checkpoint import load_run_policy
+    from agents.vec_env import flatten_obs
+
+    path = tmp_path / "trained.rrd"
+    assert (
+        record.main(
+            ["DroneReachPos-v0", "--out", str(path), "--num-envs", "2", "--steps", "5", "--policy", str(run_dir)]
+        )
+        == 0
+    )
+    data = read_rrd(path)
+    # the recorded actions are the policy's on the recorded observations: replay them
+    policy, _ = load_run_policy(str(run_dir))
+    env = gymnasium.make_vec("DroneReachPos-v0", num_envs=2, max_episode_time=0.2)
+    obs, _ = env.reset(seed=0)
+    keys = list(env.single_observation_space.spaces)
+    recorded = np.array(data[path_of(recorder.ACTION, w=1, d=0)]["Scalars:scalars"])
+    for t in range(5):
+        action = policy(flatten_obs(obs, keys))
+        np.testing.assert_allclose(recorded[t], action[1], atol=1e-6)
+        obs, *_ = env.step(action)
+    assert record.main(["DroneLanding-v0", "--out", str(tmp_path / "x.rrd"), "--policy", str(run_dir)]) == 2

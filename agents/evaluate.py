@@ -66,7 +66,7 @@ def sb3_policy(model: Any, normalizer: Any | None = None) -> Policy:  # noqa: AN
 
 
 def main(argv: list[str]) -> int:
-    """CLI: run_dir=PATH [checkpoint=FILE] [episodes=N] [seed=S]."""
+    """CLI: `run_dir=PATH [checkpoint=FILE] [episodes=N] [seed=S]`."""
     from agents.checkpoint import load_run_policy
 
     args = dict(a.split("=", 1) for a in argv if "=" in a)

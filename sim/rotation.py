@@ -68,7 +68,7 @@ def matvec_t(mat: jax.Array, vec: jax.Array) -> jax.Array:
 
 
 def quat_to_euler(q: jax.Array) -> jax.Array:
-    """Euler angles [roll, pitch, yaw] [rad] of scipy's extrinsic "xyz" sequence, (..., 4) -> (..., 3)."""
+    """Euler angles (roll, pitch, yaw) [rad] of scipy's extrinsic "xyz" sequence, (..., 4) -> (..., 3)."""
     x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     roll = jnp.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
     pitch = jnp.arcsin(jnp.clip(2 * (w * y - x * z), -1.0, 1.0))

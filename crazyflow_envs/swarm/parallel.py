@@ -31,30 +31,34 @@ class SwarmEnv(pettingzoo.ParallelEnv):
         "drone_0" ... "drone_{n_drones-1}". A drone that crashes leaves `agents` and never returns
         within the episode; its last step still reports its observation, reward and termination.
 
-    Action space (per agent):
+    Action space of each agent:
         Box(-1, 1, (4,)): roll, pitch, yaw and collective thrust around hover (attitude control),
         see `crazyflow_envs.actions`. Zero hovers.
 
-    Observation space (per agent):
+    Observation space of each agent:
         Box of `18 + 7 K` (+ 5 with `global_obs`) float32 entries, clipped to their bounds: slot
         error (slot - pos, 3, m), vel (3, m/s), quat (4, xyzw), ang_vel (3, body, rad/s), height
         (1, m), previous action (4); then the K nearest live drones within `neighbor_range`, nearest
         first, each relative position (3), relative velocity (3) and mask (1), zero when absent;
         with `global_obs` the time fraction, the shape one-hot (3) and the spacing (m).
 
-    Reward terms (weights in `crazyflow_envs.swarm.core.DEFAULT_WEIGHTS`, override with `reward_weights`):
+    Reward terms:
+        Weights in `crazyflow_envs.swarm.core.DEFAULT_WEIGHTS`; override them with `reward_weights`.
+
         progress (+5, slot distance decrease [m]), slot_error (-0.1, slot distance [m]), precision
         (+1, exp(-(d/success_radius)^2)), alive (+0.2 per step, so crashing early never pays),
         collision (-20, at the crash), near_miss (-1, summed intrusion of live drones into
         `near_miss_dist`), action_smoothness (-0.05, |a - a_prev|^2).
         Each term is in `infos[agent]["reward_terms"]`.
 
-    Termination / truncation:
+    Termination and truncation:
         A drone terminates when its collision sphere touches another live drone's or the floor
         (the test of `Sim.contacts`), when it tilts past 100 deg, strays `max_slot_error` from its
         slot, or its state diverges. Live drones truncate after `max_episode_time` (default 8 s).
 
-    Success (`infos[agent]["is_success"]`, the same for every agent):
+    Success:
+        Reported in `infos[agent]["is_success"]`, the same for every agent.
+
         Every drone alive and within `success_radius` of its slot below `success_speed`, for `hold_time`.
 
     Bad input:
@@ -63,7 +67,7 @@ class SwarmEnv(pettingzoo.ParallelEnv):
         left are ignored. Non-finite entries make that agent hover (action 0) and set
         `infos[agent]["action_nonfinite"]`; out-of-range values are clipped. No other agent is affected.
 
-    Arguments:
+    Env arguments:
         n_drones (default 8), render_mode (None or "rgb_array"), and every keyword of
         `BatchedSwarmEnv` except `num_worlds` and `autoreset`. `reset(options=...)` takes
         "formation" and "spacing".

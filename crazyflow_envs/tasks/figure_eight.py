@@ -114,18 +114,22 @@ class FigureEightEnv(DroneVecEnv):
         Dict: `pos`, `quat`, `vel`, `ang_vel`, and `local_samples` (3 x n_samples: the reference
         at t, t + 0.1 s, ..., minus pos, m).
 
-    Reward terms (weights):
+    Reward terms:
+        Weights in parentheses; override them with `reward_weights`.
+
         tracking exp(-2 e) (1.0), precision exp(-(e/0.15)^2) (1.0), spin (-0.02),
         action_rate (-0.05), crash (-10); e is the distance to the current reference point [m].
 
-    Termination / truncation:
+    Termination and truncation:
         Terminated on a crash (floor, |x|, |y| > 2 m, z > 2 m, tilt > 100 deg, non-finite).
         Truncated after `max_episode_time` (default 10 s = one lap).
 
-    Success (`info["is_success"]`):
+    Success:
+        Reported in `info["is_success"]`.
+
         At truncation of a full episode, the mean tracking error is under 0.15 m.
 
-    Arguments:
+    Env arguments:
         `trajectory_time` [s], `n_samples`, `samples_dt` [s]; ranges `pos_min`, `pos_max`,
         `vel_min`, `vel_max`, `max_start_angle`.
 

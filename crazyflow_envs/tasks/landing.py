@@ -118,19 +118,23 @@ class LandingEnv(DroneVecEnv):
     Observation space:
         Dict: `pos`, `quat`, `vel`, `ang_vel`, and `difference_to_goal` (3, pad - pos, m).
 
-    Reward terms (weights):
+    Reward terms:
+        Weights in parentheses; override them with `reward_weights`.
+
         distance exp(-2 d) (1.0), speed |v| (-0.1), landed (1.5 per remaining step, paid once at a
         successful touchdown), spin (-0.02), action_rate (-0.05), crash (-10).
 
-    Termination / truncation:
+    Termination and truncation:
         Terminated at touchdown (z reaches the floor) and on a crash: touchdown faster than 1 m/s,
         out of bounds, tilt > 100 deg, non-finite state. Truncated after `max_episode_time`.
 
-    Success (`info["is_success"]`):
+    Success:
+        Reported in `info["is_success"]`.
+
         Touchdown within 0.1 m (horizontal) of the pad with a downward speed under 0.5 m/s at the
         last env step before contact.
 
-    Arguments:
+    Env arguments:
         Ranges: `pos_min`, `pos_max`, `vel_min`, `vel_max`, `max_start_angle` (as `ReachPosEnv`),
         `pad_min`, `pad_max` (horizontal pad box, default [-0.5,-0.5]..[0.5,0.5] m).
 

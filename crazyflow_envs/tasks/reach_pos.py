@@ -105,18 +105,22 @@ class ReachPosEnv(DroneVecEnv):
         Dict: `pos` (3, world, m), `quat` (4, xyzw), `vel` (3, world, m/s), `ang_vel` (3, body,
         rad/s), `difference_to_goal` (3, goal - pos, m).
 
-    Reward terms (weights in parentheses, override with `reward_weights`):
+    Reward terms:
+        Weights in parentheses; override them with `reward_weights`.
+
         distance exp(-2 d) (1.0), precision exp(-(d/0.1)^2) (1.0), speed |v| (-0.05),
         spin |w| (-0.02), action_rate |a - a_prev|^2 (-0.05), crash (-10).
 
-    Termination / truncation:
+    Termination and truncation:
         Terminated on a crash: floor contact, |x| or |y| > 3 m, z > 4 m, tilt > 100 deg, or a
         non-finite state. Truncated after `max_episode_time` (default 5 s, 250 steps at 50 Hz).
 
-    Success (`info["is_success"]`):
+    Success:
+        Reported in `info["is_success"]`.
+
         Within 0.1 m of the goal at under 0.2 m/s for 0.5 s.
 
-    Arguments:
+    Env arguments:
         Ranges (constructor keywords or `reset(options=...)`): `pos_min`, `pos_max` (start box,
         default [-1,-1,1]..[1,1,2] m), `vel_min`, `vel_max` (default +-0.5 m/s),
         `max_start_angle` (default 0.2 rad), `goal_min`, `goal_max` (default [-1,-1,0.5]..[1,1,1.5] m).

@@ -102,18 +102,22 @@ class ReachVelEnv(DroneVecEnv):
         Dict: `pos`, `quat`, `vel`, `ang_vel` as `ReachPosEnv`, and `difference_to_target_vel`
         (3, target - vel, m/s).
 
-    Reward terms (weights):
+    Reward terms:
+        Weights in parentheses; override them with `reward_weights`.
+
         velocity exp(-e) (1.0), precision exp(-(e/0.2)^2) (1.0), spin (-0.02),
         action_rate (-0.05), crash (-10); e is the velocity error [m/s].
 
-    Termination / truncation:
+    Termination and truncation:
         Terminated on a crash (floor, |x| or |y| > 8 m, z > 6 m, tilt > 100 deg, non-finite).
         Truncated after `max_episode_time` (default 5 s).
 
-    Success (`info["is_success"]`):
+    Success:
+        Reported in `info["is_success"]`.
+
         Velocity error under 0.2 m/s for 0.5 s.
 
-    Arguments:
+    Env arguments:
         Ranges: `pos_min`, `pos_max` (default [-1,-1,1.5]..[1,1,2.5] m), `vel_min`, `vel_max`,
         `max_start_angle`, `target_vel_min`, `target_vel_max` (default [-1,-1,-0.3]..[1,1,0.3] m/s).
 

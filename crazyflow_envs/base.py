@@ -50,6 +50,7 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
             (keys: mass, inertia, motor_coef; values: scale ranges).
         jax_outputs: return JAX arrays instead of NumPy (for JAX-native training).
         device: "cpu" or "gpu".
+        devices: None (one device) or the number / list of devices to shard the envs over.
         render_mode: None or "rgb_array".
         **ranges: overrides of the task's reset ranges (see the task's env card).
 
@@ -75,6 +76,7 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
         randomize_params: dict[str, tuple[float, float]] | None = None,
         jax_outputs: bool = False,
         device: str = "cpu",
+        devices: int | list | None = None,
         render_mode: str | None = None,
         **ranges: Any,
     ) -> None:
@@ -103,7 +105,7 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
         self.sim = Sim(
             n_worlds=self.num_envs, n_drones=1, drone=drone, dynamics=dynamics, control=control,
             integrator=integrator, freq=sim_freq, state_freq=min(self.freq, 100) if control == "state" else 100,
-            attitude_freq=attitude_freq, device=device,
+            attitude_freq=attitude_freq, device=device, devices=devices,
         )  # fmt: skip
         self._add_randomizers(randomize_params or {})
         self.cfg = core.EnvConfig(
@@ -228,7 +230,7 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
                 raise ValueError(f"actions must be a numeric array of shape {expected}, got dtype {arr.dtype}")
         if tuple(arr.shape) != expected:
             raise ValueError(f"actions must have shape {expected}, got {tuple(arr.shape)}")
-        return jnp.asarray(arr, self._state.prev_action.dtype)
+        return self.sim._place(jnp.asarray(arr, self._state.prev_action.dtype))
 
     def _out(self, tree: Any) -> Any:  # noqa: ANN401
         return tree if self.jax_outputs else jax.device_get(tree)

@@ -21,6 +21,7 @@ from sim.config import (
     parse_enum,
 )
 from sim.params import check_drone, make_params
+from sim.sharding import place, select_devices
 from sim.stages import StageFn, clip_floor, increment_steps, is_due, make_control_stages, make_integrate_stage
 from sim.state import CMD_SIZE, SimData, make_controls, make_core, make_state, make_state_deriv
 from sim.step import ResetStageFn, StepFn, compile_reset, compile_step, make_refresh_deriv
@@ -48,6 +49,8 @@ class Sim:
         force_torque_freq: rate of the mixer [Hz].
         device: "cpu" or "gpu".
         rng_key: seed (int) or JAX key of the sim's one random stream.
+        devices: None for one device; an int n or a list of `jax.Device` to shard the world axis
+            over n devices of the `device` platform (n_worlds must divide evenly).
     """
 
     def __init__(
@@ -64,6 +67,7 @@ class Sim:
         force_torque_freq: int = 500,
         device: str = "cpu",
         rng_key: int | jax.Array = 0,
+        devices: int | list[jax.Device] | None = None,
     ):
         self._n_worlds = check_count(n_worlds, "n_worlds")
         self._n_drones = check_count(n_drones, "n_drones")
@@ -84,13 +88,14 @@ class Sim:
         for name in ("state_freq", "attitude_freq", "force_torque_freq"):
             controller_period(self._freq, getattr(self, name), name)
         try:
-            self.device = jax.devices(device)[0]
+            self.devices = select_devices(devices, device, self._n_worlds)
         except RuntimeError as e:
             raise ConfigError(f"device={device!r} is not available: {e}") from None
+        self.device = self.devices[0]
         if not isinstance(rng_key, (int, jax.Array)) or isinstance(rng_key, bool):
             raise ConfigError(f"rng_key must be an int seed or a JAX key, got {rng_key!r}")
 
-        self.default_data = jax.device_put(self._make_data(rng_key), self.device)
+        self.default_data = self._place(self._make_data(rng_key))
         self.data = self.default_data
         self.step_pipeline: dict[str, StageFn] = self._default_step_pipeline()
         self.reset_pipeline: dict[str, ResetStageFn] = {}
@@ -190,17 +195,21 @@ class Sim:
         """Restart the sim's random stream from `seed`."""
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
             raise ValueError(f"seed must be an integer, got {seed!r}")
-        key = jax.device_put(jax.random.key(int(seed)), self.device)
+        key = self._place(jax.random.key(int(seed)))
         self.data = self.data.replace(core=self.data.core.replace(rng_key=key))
         self.default_data = self.default_data.replace(core=self.default_data.core.replace(rng_key=key))
 
+    def _place(self, tree: Any) -> Any:  # noqa: ANN401
+        """Put arrays on the sim's device(s), splitting the world axis when sharded."""
+        return place(tree, self._n_worlds, self.devices)
+
     def _world_mask(self, mask: jax.Array | np.ndarray | None) -> jax.Array:
         if mask is None:
-            return jnp.ones(self._n_worlds, bool)
+            return self._place(np.ones(self._n_worlds, bool))
         arr = np.asarray(mask) if not isinstance(mask, jax.Array) else mask
         if arr.shape != (self._n_worlds,) or arr.dtype != bool:
             raise ValueError(f"mask must be a bool array of shape ({self._n_worlds},), got {arr.dtype} {arr.shape}")
-        return jnp.asarray(arr)
+        return self._place(arr)
 
     # Commands -----------------------------------------------------------------------------------
 
@@ -239,7 +248,7 @@ class Sim:
             arr = np.asarray(cmd)
             if not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
                 raise ValueError(f"cmd for {mode.value}_control must be numeric, got dtype {arr.dtype}")
-            cmd = jax.device_put(arr.astype(dtype), self.device)
+            cmd = self._place(arr.astype(dtype))
         ctrl = getattr(self.data.controls, mode.value)
         controls = self.data.controls.replace(**{mode.value: ctrl.replace(staged_cmd=cmd)})
         self.data = self.data.replace(controls=controls)

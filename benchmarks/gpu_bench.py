@@ -1,0 +1,55 @@
+"""GPU grid of the simulator and env benchmarks (the peer's `crazyflow_gpu_bench.py` grid, ours).
+
+    python benchmarks/gpu_bench.py [deadline_s]    # JSON lines; run on a machine with a GPU
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import jax  # noqa: E402
+
+import benchmarks.sim_throughput as st  # noqa: E402
+from benchmarks.env_throughput import bench_gym  # noqa: E402
+from benchmarks.timing import emit  # noqa: E402
+from sim import Sim  # noqa: E402
+
+GRID = [
+    ("first_principles", "attitude", "euler", [1, 1024, 16384, 131072, 1048576], 10),
+    ("first_principles", "attitude", "rk4", [1024, 131072, 1048576], 10),
+    ("so_rpy", "attitude", "euler", [131072, 1048576], 10),
+    ("first_principles", "state", "euler", [131072, 1048576], 10),
+    ("first_principles", "attitude", "euler", [1048576], 100),
+]
+
+
+def main(deadline_s: float) -> None:
+    emit({"bench": "env", "jax": jax.__version__, "devices": [str(d) for d in jax.devices()]})
+    Sim.__init__ = functools.partialmethod(Sim.__init__, device="gpu")
+    st.TRIAL_S = 0.5
+    deadline = time.time() + deadline_s
+    for dyn, ctrl, integ, worlds, n_steps in GRID:
+        for w in worlds:
+            if time.time() > deadline:
+                break
+            try:
+                rec = st.bench_sim_step(dyn, ctrl, w, 1, n_steps, integ)
+            except Exception as e:  # noqa: BLE001  (one failure must not end the run)
+                rec = {"bench": "sim_step", "dynamics": dyn, "n_worlds": w, "error": repr(e)[:300]}
+            emit(rec | {"device": "gpu"})
+    for n in [1024, 16384, 131072, 1048576]:
+        if time.time() > deadline:
+            break
+        try:
+            emit(bench_gym("DroneReachPos-v0", n, True, {"device": "gpu"}))
+        except Exception as e:  # noqa: BLE001
+            emit({"bench": "gym_vec", "num_envs": n, "error": repr(e)[:300]})
+
+
+if __name__ == "__main__":
+    main(float(sys.argv[1]) if len(sys.argv) > 1 else 300.0)

@@ -206,8 +206,10 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
         return jnp.asarray(arr)
 
     def step(self, actions: Any) -> tuple[Any, Any, Any, Any, dict]:  # noqa: ANN401
-        """Step every env with `actions` (num_envs, 4) in [-1, 1]; out-of-range values are clipped,
-        non-finite entries replaced by 0 (hover) and flagged in `info["action_nonfinite"]`.
+        """Step every env with `actions` (num_envs, 4) in [-1, 1].
+
+        Out-of-range values are clipped; non-finite entries are replaced by 0 (hover) and flagged in
+        `info["action_nonfinite"]`, so they never reach another env.
         """
         self._check_open()
         if self._state is None:

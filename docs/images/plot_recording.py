@@ -31,7 +31,9 @@ def read(path: str) -> dict[str, dict[str, list]]:
         for name in batch.schema.names:
             if name not in ("log_time", "rerun.controls.RowId"):
                 col = batch.column(name)
-                cols[chunk.entity_path][name] += col.cast("int64").to_pylist() if name == "sim_time" else col.to_pylist()
+                cols[chunk.entity_path][name] += (
+                    col.cast("int64").to_pylist() if name == "sim_time" else col.to_pylist()
+                )
     out = {}
     for entity, c in cols.items():
         order = np.argsort(c["step"], kind="stable") if "step" in c else range(len(next(iter(c.values()))))
@@ -49,6 +51,7 @@ def rotate(quat: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 def main(path: str, out: str) -> None:
+    """Draw the recording at `path` into the image `out`."""
     data = read(path)
     worlds = sorted({int(e.split("/")[1].split("_")[1]) for e in data if e.startswith("/world_")})
     props = np.asarray(drone_geometry("cf2x_L250")["prop_positions"]) * 4  # drawn 4x larger to be visible
@@ -69,7 +72,9 @@ def main(path: str, out: str) -> None:
         goal = np.array(data[f"/{recorder.GOAL.format(w=w)}"]["Points3D:positions"][-1][0])
         ax.scatter(*goal, marker="*", s=120, color=color, edgecolor="k")
         term = data[f"/{recorder.REWARD_TERM.format(w=w, term='distance')}"]
-        ax2.plot(np.array(term["sim_time"]) / NS, np.array(term["Scalars:scalars"])[:, 0], color=color, label=f"world {w}")
+        ax2.plot(
+            np.array(term["sim_time"]) / NS, np.array(term["Scalars:scalars"])[:, 0], color=color, label=f"world {w}"
+        )
     ax.set(xlabel="x [m]", ylabel="y [m]", zlabel="z [m]", title="paths, goals (stars) and drone poses")
     ax.set_zlim(0, 2)
     ax.locator_params(nbins=5)

@@ -372,3 +372,19 @@ def test_cli_trained_policy(run_dir, tmp_path):
         np.testing.assert_allclose(recorded[t], action[1], atol=1e-6)
         obs, *_ = env.step(action)
     assert record.main(["DroneLanding-v0", "--out", str(tmp_path / "x.rrd"), "--policy", str(run_dir)]) == 2
+
+
+@pytest.mark.slow  # ~30 s with a cold compile cache (two more env configurations)
+def test_hover_policy_with_state_control_and_bad_control():
+    from crazyflow_envs.policies import make_policy
+
+    env = gymnasium.make_vec("DroneReachPos-v0", num_envs=2, control="state")
+    policy = make_policy("hover", env.unwrapped)
+    obs, _ = env.reset(seed=0)
+    start = obs["pos"].copy()
+    for _ in range(50):
+        obs, *_ = env.step(policy(obs))
+    assert np.abs(obs["pos"] - start).max() < 0.1
+    with pytest.raises(ValueError, match="hover policy needs"):
+        make_policy("hover", gymnasium.make_vec("DroneReachPos-v0", num_envs=1, control="force_torque",
+                                                dynamics="first_principles").unwrapped)  # fmt: skip

@@ -1,0 +1,76 @@
+site_name: crazyflow-envs
+site_description: Reinforcement-learning tasks for Crazyflie quadrotors on a batched, differentiable JAX simulator
+repo_name: crazyflow-envs
+docs_dir: docs
+strict: true
+exclude_docs: |
+  _hooks/
+hooks:
+  - docs/_hooks/check_docstrings.py
+
+theme:
+  name: material
+  features:
+    - navigation.sections
+    - navigation.top
+    - content.code.copy
+    - search.suggest
+  palette:
+    - scheme: default
+      toggle: {icon: material/brightness-7, name: Dark mode}
+    - scheme: slate
+      toggle: {icon: material/brightness-4, name: Light mode}
+
+validation:
+  omitted_files: warn
+  absolute_links: warn
+  unrecognized_links: warn
+  anchors: warn
+
+markdown_extensions:
+  - admonition
+  - attr_list
+  - md_in_html
+  - tables
+  - toc:
+      permalink: true
+  - pymdownx.arithmatex:
+      generic: true
+  - pymdownx.details
+  - pymdownx.highlight
+  - pymdownx.inlinehilite
+  - pymdownx.superfences
+  - pymdownx.tabbed:
+      alternate_style: true
+  - pymdownx.snippets:
+      base_path: ["."]
+      check_paths: true
+
+plugins:
+  - search
+  - mkdocstrings:
+      default_handler: python
+      handlers:
+        python:
+          paths: ["."]
+          options:
+            docstring_style: google
+            show_source: false
+            show_root_heading: true
+            show_root_full_path: false
+            show_symbol_type_heading: true
+            members_order: source
+            merge_init_into_class: true
+            separate_signature: true
+            show_signature_annotations: true
+            signature_crossrefs: true
+            filters: ["!^_"]
+
+nav:
+  - Home: index.md
+  - Tasks:
+      - tasks/reach_pos.md
+  - API reference:
+      - sim: api/sim.md
+      - crazyflow_envs: api/crazyflow_envs.md
+      - agents: api/agents.md

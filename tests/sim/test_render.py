@@ -150,3 +150,14 @@ def test_rendering_examples_run_headless(example, args, tmp_path):
 
     img = np.asarray(Image.open(out))
     assert img.ndim == 3 and img.std() > 5.0
+
+
+def test_human_mode_without_display_says_so(monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    if not sys.platform.startswith("linux"):
+        pytest.skip("the display check applies to Linux")
+    sim = Sim()
+    with pytest.raises(RuntimeError, match="display"):
+        sim.render("human")
+    sim.close()

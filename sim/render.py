@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import sys
+import weakref
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -32,6 +33,9 @@ class SceneRenderer:
         self.mocap_ids = np.asarray(drone_mocap_ids)
         self._renderers: dict[tuple[int, int], mujoco.Renderer] = {}
         self._viewer: Any = None
+        # Free the GL contexts when the renderer is dropped or at interpreter exit, before the
+        # modules that mujoco.Renderer.__del__ needs are torn down.
+        self._finalizer = weakref.finalize(self, _release, self._renderers)
 
     def set_poses(self, pos: np.ndarray, quat: np.ndarray) -> None:
         """Move the drones to `pos` (D, 3) [m] and `quat` (D, 4) scalar-last, then update kinematics and cameras."""
@@ -98,9 +102,13 @@ class SceneRenderer:
 
     def close(self) -> None:
         """Free the GL contexts and close the viewer window."""
-        for r in self._renderers.values():
-            r.close()
-        self._renderers.clear()
+        self._finalizer()
         if self._viewer is not None:
             self._viewer.close()
             self._viewer = None
+
+
+def _release(renderers: dict[tuple[int, int], Any]) -> None:
+    for r in renderers.values():
+        r.close()
+    renderers.clear()

@@ -1,0 +1,148 @@
+"""Train the JAX-native agents (`agent=ppo_jax`, `agent=apg`) into a run folder laid out like the SB3 one.
+
+The learner's `iteration` is one jitted function (rollout or differentiable segment plus update);
+Python only loops over iterations to show progress, evaluate on held-out seeds through
+`agents.evaluate.evaluate_policy` (the same evaluation as the SB3 path) and write checkpoints.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import gymnasium
+import jax
+from tqdm.auto import tqdm
+
+import crazyflow_envs  # noqa: F401  (registers the env ids)
+from agents.apg import APGConfig, make_apg
+from agents.checkpoint import CHECKPOINT_PREFIX
+from agents.config import TrainSettings
+from agents.jax_policy import make_numpy_policy, save_policy
+from agents.plots import plot_learning_curve
+from agents.ppo_jax import PPOConfig, make_ppo
+
+#: Same offset as `agents.callbacks.EVAL_SEED_OFFSET` (not imported: that module pulls in SB3's callbacks).
+EVAL_SEED_OFFSET = 1_000_003
+#: Config fields filled from the shared agent/env settings rather than from `agent.kwargs`.
+_SHARED = {"learning_rate", "net_arch", "activation", "log_std_init", "norm_obs", "norm_reward"}
+_CONFIGS = {"ppo_jax": PPOConfig, "apg": APGConfig}
+
+
+def learner_config(settings: TrainSettings) -> PPOConfig | APGConfig:
+    """The algorithm config of `settings.agent`; unknown `agent.kwargs` keys raise ValueError."""
+    agent, env = settings.agent, settings.env
+    cls = _CONFIGS[agent.name]
+    fields = {f.name for f in dataclasses.fields(cls)}
+    allowed = sorted(fields - _SHARED)
+    unknown = sorted(set(agent.kwargs) - set(allowed))
+    if unknown:
+        raise ValueError(f"agent.kwargs: unknown key(s) {unknown} for {agent.name}; expected some of {allowed}")
+    shared = {"learning_rate": agent.learning_rate, "net_arch": tuple(agent.net_arch), "activation": agent.activation,
+              "log_std_init": agent.log_std_init, "norm_obs": env.norm_obs, "norm_reward": env.norm_reward}  # fmt: skip
+    return cls(**{k: v for k, v in shared.items() if k in fields}, **dict(agent.kwargs))
+
+
+def make_learner(settings: TrainSettings) -> tuple[Any, Any]:  # noqa: ANN401
+    """(learner, reset training env) for `settings`; the env is seeded with `settings.seed`."""
+    if settings.env.name == "swarm":
+        raise ValueError("the JAX agents train single-drone envs; env=swarm is not supported")
+    if "autoreset_mode" in settings.env.kwargs:
+        raise ValueError("autoreset_mode is fixed to 'SameStep' for the JAX agents")
+    cfg = learner_config(settings)
+    env = gymnasium.make_vec(settings.env.id, num_envs=settings.env.num_envs, autoreset_mode="SameStep",
+                             **settings.env.kwargs).unwrapped  # fmt: skip
+    env.reset(seed=settings.seed)
+    keys = tuple(env.single_observation_space.spaces)  # Dict keeps its keys sorted, as flatten_obs expects
+    make = make_ppo if settings.agent.name == "ppo_jax" else make_apg
+    return make(cfg, env.cfg, keys, env.num_envs), env
+
+
+class _Run:
+    """Evaluation history, checkpoints and the early-stop decision of one training run."""
+
+    def __init__(self, settings: TrainSettings, run_dir: Path, learner: Any, obs_dim: int) -> None:  # noqa: ANN401
+        self.settings, self.run_dir, self.learner = settings, run_dir, learner
+        self.spec = learner.spec(obs_dim)
+        self.history: list[dict[str, Any]] = []
+        self.t0 = time.perf_counter()
+
+    def policy(self, state: Any) -> Any:  # noqa: ANN401
+        """Deterministic NumPy policy of the learner state."""
+        return make_numpy_policy(self.spec, *self.learner.actor_params(state))
+
+    def evaluate(self, state: Any, env_steps: int) -> dict[str, Any]:  # noqa: ANN401
+        """Evaluate on the held-out seed, append to evaluations.json."""
+        from agents.evaluate import evaluate_policy
+
+        s = self.settings
+        result = evaluate_policy(self.policy(state), s.env.id, s.eval_episodes, s.seed + EVAL_SEED_OFFSET, s.env.kwargs)
+        entry = result | {"env_steps": int(env_steps), "wall_s": time.perf_counter() - self.t0}
+        self.history.append(entry)
+        (self.run_dir / "evaluations.json").write_text(json.dumps(self.history, indent=1))
+        return entry
+
+    def save(self, state: Any, path: Path, env_steps: int) -> None:  # noqa: ANN401
+        """Write a checkpoint of the deterministic policy."""
+        save_policy(path, self.spec, *self.learner.actor_params(state), extra={"env_steps": int(env_steps)})
+
+
+def train_jax(settings: TrainSettings, run_dir: Path) -> dict[str, Any]:
+    """Train `agent=ppo_jax` or `agent=apg`, evaluating and checkpointing; returns the summary (also summary.json)."""
+    if settings.resume:
+        raise ValueError(f"resume is not supported for agent={settings.agent.name}; start a new run")
+    run_dir = Path(run_dir)
+    learner, env = make_learner(settings)
+    run = _Run(settings, run_dir, learner, int(sum(s.shape[0] for s in env.single_observation_space.spaces.values())))
+    state = jax.jit(learner.init)(jax.random.key(settings.seed), env.state)
+    iteration = jax.jit(learner.iteration)
+    default_sim = env.sim.default_data
+    per_iter, total = learner.steps_per_iteration, settings.agent.total_timesteps
+    steps, last_eval, last_ckpt, first_iter_s = 0, 0, 0, None
+    bar = tqdm(total=total, unit="step", unit_scale=True, desc=settings.agent.name, mininterval=1.0)
+    while steps < total:
+        state, metrics = iteration(state, default_sim)
+        metrics = jax.device_get(metrics)
+        steps += per_iter
+        first_iter_s = first_iter_s or time.perf_counter() - run.t0
+        bar.update(per_iter)
+        postfix = {"reward": f"{metrics['mean_reward']:.3f}", "train_success": f"{metrics['train_success']:.2f}"}
+        if steps - last_ckpt >= settings.checkpoint_every:
+            last_ckpt = steps
+            run.save(state, run_dir / "checkpoints" / f"{CHECKPOINT_PREFIX}_{steps}_steps.zip", steps)
+        if steps - last_eval >= settings.eval_every or steps >= total:
+            last_eval = steps
+            entry = run.evaluate(state, steps)
+            postfix["eval_success"] = f"{entry['success_rate']:.3f}"
+            if entry["success_rate"] >= settings.success_threshold:
+                bar.set_postfix(postfix)
+                break
+        bar.set_postfix(postfix)
+    bar.close()
+    # The final state is also the newest checkpoint, so `latest_checkpoint` (which prefers
+    # checkpoints/ over model.zip) loads the policy that the summary reports.
+    if last_ckpt != steps:
+        run.save(state, run_dir / "checkpoints" / f"{CHECKPOINT_PREFIX}_{steps}_steps.zip", steps)
+    run.save(state, run_dir / "model.zip", steps)
+    env.close()
+    wall = time.perf_counter() - run.t0
+    final = run.history[-1]
+    summary = {
+        "success_rate": final["success_rate"],
+        "mean_return": final["mean_return"],
+        "env_steps": int(steps),
+        "wall_s": wall,
+        "seed": settings.seed,
+        "env": settings.env.id,
+        "agent": settings.agent.name,
+        "reached_threshold": final["success_rate"] >= settings.success_threshold,
+        "resumed_from": None,
+        "first_iteration_s": first_iter_s,  # tracing + compiling + running the first iteration
+        "device": str(jax.devices()[0]),
+    }
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
+    plot_learning_curve(run.history, run_dir / "learning_curve.png", f"{settings.env.id} / {settings.agent.name}")
+    return summary

@@ -19,6 +19,7 @@ ENVS = sorted(p.stem for p in (ROOT / "configs" / "env").glob("*.yaml"))
 AGENTS = sorted(p.stem for p in (ROOT / "configs" / "agent").glob("*.yaml"))
 
 sys.path.insert(0, str(ROOT))
+import train  # noqa: E402, F401  (registers the structured configs with Hydra)
 
 
 def _compose(overrides):

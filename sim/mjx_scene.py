@@ -60,10 +60,12 @@ def _is_analytic(m: mujoco.MjModel, drone: str, n_drones: int) -> bool:
     active = set(np.nonzero((m.geom_contype | m.geom_conaffinity) != 0)[0].tolist())
     floor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, scene.FLOOR)
     spheres = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"drone_sphere:{i}") for i in range(n_drones)]
-    radius = drone_geometry(drone)["collision_sphere_radius"]
+    radius, center = drone_geometry(drone)["collision_sphere_radius"], drone_geometry(drone)["collision_sphere_center"]
     floor_ok = floor >= 0 and np.allclose(m.geom_pos[floor], [0, 0, drone_table()["world"]["floor_height"]])
     floor_ok = floor_ok and np.allclose(m.geom_quat[floor], [1, 0, 0, 0])
-    spheres_ok = all(s >= 0 and np.isclose(m.geom_size[s, 0], radius) for s in spheres)
+    spheres_ok = all(
+        s >= 0 and np.isclose(m.geom_size[s, 0], radius) and np.allclose(m.geom_pos[s], center) for s in spheres
+    )
     return floor_ok and spheres_ok and active == {floor, *spheres}
 
 

@@ -46,6 +46,10 @@ markdown_extensions:
       base_path: ["."]
       check_paths: true
 
+extra_javascript:
+  - javascripts/mathjax.js
+  - https://cdn.jsdelivr.net/npm/mathjax@3/es5/tex-mml-chtml.js
+
 plugins:
   - search
   - mkdocstrings:
@@ -68,8 +72,25 @@ plugins:
 
 nav:
   - Home: index.md
+  - Getting started: getting-started.md
+  - The simulator:
+      - simulator/index.md
+      - Dynamics models: simulator/dynamics.md
+      - Control modes and frequencies: simulator/control.md
+      - Integrators: simulator/integrators.md
+      - Pipelines and custom stages: simulator/pipelines.md
+      - Differentiating through the sim: simulator/gradients.md
+      - Scene and sensors: simulator/scene.md
   - Tasks:
-      - tasks/reach_pos.md
+      - tasks/index.md
+      - DroneReachPos-v0: tasks/reach_pos.md
+      - DroneReachVel-v0: tasks/reach_vel.md
+      - DroneLanding-v0: tasks/landing.md
+      - DroneFigureEightTrajectory-v0: tasks/figure_eight.md
+  - Swarm: swarm.md
+  - Training with Hydra: training.md
+  - Inspecting rollouts with rerun: rerun.md
+  - Benchmarks: benchmarks.md
   - API reference:
       - sim: api/sim.md
       - crazyflow_envs: api/crazyflow_envs.md

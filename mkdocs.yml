@@ -5,6 +5,7 @@ docs_dir: docs
 strict: true
 exclude_docs: |
   _hooks/
+  images/*.py
 hooks:
   - docs/_hooks/check_docstrings.py
 

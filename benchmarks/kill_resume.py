@@ -38,8 +38,9 @@ def main() -> None:
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     with tempfile.TemporaryDirectory() as tmp:
         run1, run2 = Path(tmp) / "run1", Path(tmp) / "run2"
-        cmd = [sys.executable, str(ROOT / "train.py"), f"hydra.run.dir={run1}", f"checkpoint_every={ns.checkpoint_every}",
-               "agent.total_timesteps=10000000", *TINY]  # fmt: skip
+        every = f"checkpoint_every={ns.checkpoint_every}"
+        cmd = [sys.executable, str(ROOT / "train.py"), f"hydra.run.dir={run1}", every, "agent.total_timesteps=10000000",
+               *TINY]  # fmt: skip
         proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=ROOT)
         deadline = time.time() + 600
         while len(checkpoints(run1)) < ns.kill_after_checkpoints and time.time() < deadline and proc.poll() is None:

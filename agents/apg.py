@@ -146,7 +146,7 @@ class APG:
         n_ended = jnp.sum(data["ended"])
         metrics = {
             "loss": loss,
-            "grad_norm": optax.global_norm(grads),
+            "grad_norm": optax.tree.norm(grads),
             "mean_reward": jnp.sum(data["raw_reward"]) / jnp.maximum(jnp.sum(data["alive"]), 1),
             "episodes": n_ended,
             "train_success": jnp.sum(data["success"]) / jnp.maximum(n_ended, 1),

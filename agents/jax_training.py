@@ -69,6 +69,7 @@ class _Run:
         self.spec = learner.spec(obs_dim)
         self.history: list[dict[str, Any]] = []
         self.t0 = time.perf_counter()
+        self.eval_s = 0.0  # time spent evaluating (the first evaluation compiles the eval env)
 
     def policy(self, state: Any) -> Any:  # noqa: ANN401
         """Deterministic NumPy policy of the learner state."""
@@ -78,10 +79,11 @@ class _Run:
         """Evaluate on the held-out seed, append to evaluations.json."""
         from agents.evaluate import evaluate_policy
 
-        s = self.settings
+        s, t0 = self.settings, time.perf_counter()
         result = evaluate_policy(self.policy(state), s.env.id, s.eval_episodes, s.seed + EVAL_SEED_OFFSET, s.env.kwargs)
         entry = result | {"env_steps": int(env_steps), "wall_s": time.perf_counter() - self.t0}
         self.history.append(entry)
+        self.eval_s += time.perf_counter() - t0
         (self.run_dir / "evaluations.json").write_text(json.dumps(self.history, indent=1))
         return entry
 
@@ -103,11 +105,16 @@ def train_jax(settings: TrainSettings, run_dir: Path) -> dict[str, Any]:
     per_iter, total = learner.steps_per_iteration, settings.agent.total_timesteps
     steps, last_eval, last_ckpt, first_iter_s = 0, 0, 0, None
     bar = tqdm(total=total, unit="step", unit_scale=True, desc=settings.agent.name, mininterval=1.0)
+    train_s = 0.0  # time in iterations after the first (which includes compiling)
     while steps < total:
+        t_iter = time.perf_counter()
         state, metrics = iteration(state, default_sim)
         metrics = jax.device_get(metrics)
         steps += per_iter
-        first_iter_s = first_iter_s or time.perf_counter() - run.t0
+        if first_iter_s is None:
+            first_iter_s = time.perf_counter() - run.t0
+        else:
+            train_s += time.perf_counter() - t_iter
         bar.update(per_iter)
         postfix = {"reward": f"{metrics['mean_reward']:.3f}", "train_success": f"{metrics['train_success']:.2f}"}
         if steps - last_ckpt >= settings.checkpoint_every:
@@ -140,7 +147,9 @@ def train_jax(settings: TrainSettings, run_dir: Path) -> dict[str, Any]:
         "agent": settings.agent.name,
         "reached_threshold": final["success_rate"] >= settings.success_threshold,
         "resumed_from": None,
-        "first_iteration_s": first_iter_s,  # tracing + compiling + running the first iteration
+        "first_iteration_s": first_iter_s,  # env setup + tracing + compiling + running the first iteration
+        "eval_s": run.eval_s,
+        "train_steps_per_s": (steps - per_iter) / train_s if train_s > 0 else None,  # after the first iteration
         "device": str(jax.devices()[0]),
     }
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))

@@ -37,8 +37,8 @@ APG_HORIZON = yaml.safe_load((ROOT / "configs" / "agent" / "apg.yaml").read_text
 HOVER = {"goal_min": [0.0, 0.0, 1.0], "goal_max": [0.0, 0.0, 1.0]}
 
 
-def _env(seed=0, **kwargs):
-    env = gymnasium.make_vec("DroneReachPos-v0", num_envs=N_ENVS, autoreset_mode="SameStep", **kwargs).unwrapped
+def _env(seed=0, n_envs=N_ENVS, **kwargs):
+    env = gymnasium.make_vec("DroneReachPos-v0", num_envs=n_envs, autoreset_mode="SameStep", **kwargs).unwrapped
     env.reset(seed=seed)
     return env
 
@@ -49,8 +49,8 @@ def _keys(env):
 
 @functools.cache
 def _ppo():
-    env = _env()
-    ppo = make_ppo(PPOConfig(n_steps=32, n_epochs=4, n_minibatches=2, learning_rate=3e-3), env.cfg, _keys(env), N_ENVS)
+    env = _env(n_envs=64)  # PPO needs a few more samples than APG before its deterministic policy improves
+    ppo = make_ppo(PPOConfig(n_steps=32, n_epochs=4, n_minibatches=4, learning_rate=3e-3), env.cfg, _keys(env), 64)
     return ppo, env, jax.jit(ppo.init), jax.jit(ppo.iteration)
 
 
@@ -75,12 +75,13 @@ def _train(maker, n_iters, seed=0):
 def _policy_return(spec, env_cfg, actor, stats, env_state, horizon):
     """Summed reward of the deterministic policy over `horizon` steps from `env_state` (no resets)."""
 
-    def body(state, _):
+    def body(carry, _):
+        state, alive = carry
         action = deterministic_action(spec, actor, stats, flatten_obs(core.observe(env_cfg, state), spec.obs_keys))
         stepped, out = core.evaluate(env_cfg, state, core.physics_step(env_cfg, state, action), action)
-        return stepped, out["reward"]
+        return (stepped, alive & ~(out["terminated"] | out["truncated"])), jnp.where(alive, out["reward"], 0.0)
 
-    _, rewards = jax.lax.scan(body, env_state, length=horizon)
+    _, rewards = jax.lax.scan(body, (env_state, jnp.ones(env_state.steps.shape, bool)), length=horizon)
     return jnp.mean(jnp.sum(rewards, axis=0))
 
 
@@ -90,14 +91,14 @@ def _return_of(learner, state, env_state):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("maker, n_iters", [(_ppo, 25), (_apg, 25)], ids=["ppo_jax", "apg"])
+@pytest.mark.parametrize("maker, n_iters", [(_ppo, 40), (_apg, 25)], ids=["ppo_jax", "apg"])
 def test_tiny_jitted_run_improves_the_return(maker, n_iters):
     learner, env, init, _ = maker()
     start = env.state  # fixed start states of the evaluation: the training env's first reset
     before = _return_of(learner, init(jax.random.key(0), start), start)
     _, state, _ = _train(maker, n_iters)
     after = _return_of(learner, state, start)
-    assert after > before + 0.1 * abs(before), (before, after)
+    assert after > before + 0.5 * abs(before), (before, after)
 
 
 @pytest.mark.slow

@@ -287,3 +287,14 @@ def test_success_when_the_whole_formation_is_held_and_masked_reset():
         if x.ndim and x.shape[0] == 2:
             np.testing.assert_array_equal(np.asarray(x[0]), np.asarray(y[0]))
     assert int(after.steps[1]) == 0 and int(after.steps[0]) == hold
+
+
+def test_128_drones():
+    env = parallel_env(n_drones=128, n_neighbors=8)
+    obs, _ = env.reset(seed=0)
+    assert len(env.agents) == 128 and env.agents[-1] == "drone_127"
+    obs, rew, term, trunc, info = env.step(zero_actions(env))
+    assert len(obs) == 128 and all(env.observation_space(a).contains(o) for a, o in obs.items())
+    assert env.state().shape == (128 * 17,)
+    masks = np.stack([o[18:].reshape(8, 7)[:, 6] for o in obs.values()])
+    assert masks.sum(1).min() >= 1  # on the 1 m start grid every drone sees neighbours within 2 m

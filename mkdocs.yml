@@ -59,6 +59,8 @@ plugins:
         python:
           paths: ["."]
           options:
+            extensions:
+              - docs/_hooks/griffe_comments.py:TrailingComments
             docstring_style: google
             show_source: false
             show_root_heading: true

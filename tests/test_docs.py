@@ -89,3 +89,17 @@ def test_every_public_object_has_a_docstring():
         sys.path.pop(0)
     missing = [entry for package in PACKAGES for entry in missing_docstrings(package)]
     assert not missing, missing
+
+
+@pytest.mark.unit
+@pytest.mark.skipif(importlib.util.find_spec("griffe") is None, reason="needs the docs extra")
+def test_trailing_comments_become_field_docs():
+    sys.path.insert(0, str(DOCS / "_hooks"))
+    try:
+        from griffe_comments import trailing_comment
+    finally:
+        sys.path.pop(0)
+    assert trailing_comment("    pos: jax.Array  # (W, D, 3) world frame [m]") == "(W, D, 3) world frame [m]"
+    assert trailing_comment('NAME = "a # b"') is None
+    assert trailing_comment("x = 1  # noqa: E501") is None
+    assert trailing_comment("def f(  # fmt: skip") is None

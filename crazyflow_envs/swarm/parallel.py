@@ -57,9 +57,8 @@ class SwarmEnv(pettingzoo.ParallelEnv):
         slot, or its state diverges. Live drones truncate after `max_episode_time` (default 8 s).
 
     Success:
-        Reported in `infos[agent]["is_success"]`, the same for every agent.
-
-        Every drone alive and within `success_radius` of its slot below `success_speed`, for `hold_time`.
+        Every drone alive and within `success_radius` of its slot below `success_speed`, for
+        `hold_time`; reported in `infos[agent]["is_success"]`, the same for every agent.
 
     Bad input:
         `step` raises ValueError for a non-dict, for names that are no agent, for live agents

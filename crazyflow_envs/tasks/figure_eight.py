@@ -125,9 +125,8 @@ class FigureEightEnv(DroneVecEnv):
         Truncated after `max_episode_time` (default 10 s = one lap).
 
     Success:
-        Reported in `info["is_success"]`.
-
-        At truncation of a full episode, the mean tracking error is under 0.15 m.
+        At truncation of a full episode, the mean tracking error is under 0.15 m; reported in
+        `info["is_success"]`.
 
     Env arguments:
         `trajectory_time` [s], `n_samples`, `samples_dt` [s]; ranges `pos_min`, `pos_max`,

@@ -129,10 +129,8 @@ class LandingEnv(DroneVecEnv):
         out of bounds, tilt > 100 deg, non-finite state. Truncated after `max_episode_time`.
 
     Success:
-        Reported in `info["is_success"]`.
-
         Touchdown within 0.1 m (horizontal) of the pad with a downward speed under 0.5 m/s at the
-        last env step before contact.
+        last env step before contact; reported in `info["is_success"]`.
 
     Env arguments:
         Ranges: `pos_min`, `pos_max`, `vel_min`, `vel_max`, `max_start_angle` (as `ReachPosEnv`),

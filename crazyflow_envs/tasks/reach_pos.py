@@ -116,9 +116,7 @@ class ReachPosEnv(DroneVecEnv):
         non-finite state. Truncated after `max_episode_time` (default 5 s, 250 steps at 50 Hz).
 
     Success:
-        Reported in `info["is_success"]`.
-
-        Within 0.1 m of the goal at under 0.2 m/s for 0.5 s.
+        Within 0.1 m of the goal at under 0.2 m/s for 0.5 s; reported in `info["is_success"]`.
 
     Env arguments:
         Ranges (constructor keywords or `reset(options=...)`): `pos_min`, `pos_max` (start box,

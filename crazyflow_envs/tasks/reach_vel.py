@@ -113,9 +113,7 @@ class ReachVelEnv(DroneVecEnv):
         Truncated after `max_episode_time` (default 5 s).
 
     Success:
-        Reported in `info["is_success"]`.
-
-        Velocity error under 0.2 m/s for 0.5 s.
+        Velocity error under 0.2 m/s for 0.5 s; reported in `info["is_success"]`.
 
     Env arguments:
         Ranges: `pos_min`, `pos_max` (default [-1,-1,1.5]..[1,1,2.5] m), `vel_min`, `vel_max`,

@@ -76,7 +76,7 @@ class BatchedSwarmEnv:
         success_radius: slot distance counted as in the slot [m].
         success_speed: speed below which a drone holds its slot [m/s].
         hold_time: time the whole formation must be held for success [s].
-        max_slot_error: slot distance beyond which a drone is lost and terminated [m].
+        max_slot_error: a drone this much farther from its slot than it started is lost and terminated [m].
         start_speed: start velocities are uniform within +- (horizontal, vertical) per axis [m/s];
             without control the drones drift, so doing nothing collides.
         action_scale: mapping of actions in [-1, 1] to commands.
@@ -93,7 +93,7 @@ class BatchedSwarmEnv:
         spacing: float | tuple[float, float] = (0.4, 0.6), reward_weights: dict[str, float] | None = None,
         global_obs: bool = False, near_miss_dist: float = 0.3, neighbor_range: float = 2.0,
         success_radius: float = 0.1, success_speed: float = 0.25, hold_time: float = 0.5,
-        max_slot_error: float = 6.0, start_speed: tuple[float, float] = (0.4, 0.2),
+        max_slot_error: float = 3.0, start_speed: tuple[float, float] = (0.4, 0.2),
         action_scale: ActionScale | None = None, autoreset: bool = True,
         device: str = "cpu", seed: int | None = None,
     ) -> None:  # fmt: skip

@@ -63,7 +63,7 @@ class SwarmConfig:
     success_radius: float  # slot distance counted as "in the slot" [m]
     success_speed: float  # speed below which a drone in its slot holds it [m/s]
     hold_steps: int  # steps the whole formation must be held for success
-    max_slot_error: float  # slot distance beyond which a drone is lost (terminated) [m]
+    max_slot_error: float  # a drone this much farther from its slot than at the start is lost (terminated) [m]
     max_tilt: float  # tilt beyond which a drone has flipped (terminated) [rad]
     start_height: tuple[float, float]  # start altitude range [m]
     start_jitter: float  # start xy jitter around the 1 m start grid [m]
@@ -80,6 +80,7 @@ class SwarmState:
 
     sim: SimData
     slots: jax.Array  # (W, D, 3) each drone's formation slot, world frame [m]
+    start_error: jax.Array  # (W, D) slot distance at the episode's start [m]
     shape: jax.Array  # (W,) int32 formation shape id of the episode (formation.SHAPES)
     spacing: jax.Array  # (W,) slot spacing of the episode [m]
     alive: jax.Array  # (W, D) bool, still in the episode
@@ -102,6 +103,7 @@ def init_state(cfg: SwarmConfig, sim: SimData, shape_option: int, spacing_range:
     return SwarmState(
         sim=sim,
         slots=jnp.zeros((w, d, 3), dt),
+        start_error=jnp.zeros((w, d), dt),
         shape=jnp.zeros(w, jnp.int32),
         spacing=jnp.zeros(w, dt),
         alive=jnp.zeros((w, d), bool),
@@ -145,9 +147,12 @@ def reset_worlds(cfg: SwarmConfig, state: SwarmState, default_sim: SimData, mask
         jnp.any(mask), lambda: _draw_episode(cfg, sub, state, sim),
         lambda: (sim, {"slots": state.slots, "shape": state.shape, "spacing": state.spacing}),
     )  # fmt: skip
+    slots = _select(mask, episode["slots"], state.slots)
+    states = _select(mask, new_sim.states, sim.states)
     return state.replace(
-        sim=sim.replace(states=_select(mask, new_sim.states, sim.states)),
-        slots=_select(mask, episode["slots"], state.slots),
+        sim=sim.replace(states=states),
+        slots=slots,
+        start_error=_select(mask, jnp.linalg.norm(slots - states.pos, axis=-1), state.start_error),
         shape=jnp.where(mask, episode["shape"], state.shape),
         spacing=jnp.where(mask, episode["spacing"], state.spacing),
         alive=state.alive | mask[:, None],
@@ -216,7 +221,7 @@ def evaluate(cfg: SwarmConfig, prev: SwarmState, sim: SimData, action: jax.Array
     pos, vel = sim.states.pos, sim.states.vel
     err = jnp.linalg.norm(prev.slots - pos, axis=-1)
     flipped = quat_to_matrix(sim.states.quat)[..., 2, 2] < jnp.cos(cfg.max_tilt)
-    lost = err > cfg.max_slot_error
+    lost = err > prev.start_error + cfg.max_slot_error
     crash = was_alive & (hit_drone | hit_floor | flipped | lost | ~finite)
     alive = was_alive & ~crash
     steps = prev.steps + 1

@@ -53,8 +53,9 @@ class SwarmEnv(pettingzoo.ParallelEnv):
 
     Termination and truncation:
         A drone terminates when its collision sphere touches another live drone's or the floor
-        (the test of `Sim.contacts`), when it tilts past 100 deg, strays `max_slot_error` from its
-        slot, or its state diverges. Live drones truncate after `max_episode_time` (default 8 s).
+        (the test of `Sim.contacts`), when it tilts past 100 deg, ends up `max_slot_error` (3 m)
+        farther from its slot than it started, or its state diverges. Live drones truncate after
+        `max_episode_time` (default 8 s).
 
     Success:
         Every drone alive and within `success_radius` of its slot below `success_speed`, for

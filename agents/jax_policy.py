@@ -9,7 +9,6 @@ A checkpoint is a zip archive (named like the SB3 ones, `model.zip` or
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
 import zipfile
 from collections.abc import Callable, Sequence
@@ -154,15 +153,18 @@ def read_policy(path: str | Path) -> tuple[PolicySpec, Any, RunningStats, dict[s
     return spec, actor, stats, meta
 
 
+# Module level, spec static: every policy of one spec shares one compiled function.
+_jit_action = jax.jit(deterministic_action, static_argnums=0)
+
+
 def make_numpy_policy(spec: PolicySpec, actor_params: Any, stats: RunningStats) -> Callable[[np.ndarray], np.ndarray]:
     """Deterministic policy on flat NumPy observation batches (n, obs_dim) -> (n, 4) float32."""
-    act = jax.jit(functools.partial(deterministic_action, spec))
 
     def policy(obs: np.ndarray) -> np.ndarray:
         obs = np.asarray(obs, np.float32)
         if obs.ndim != 2 or obs.shape[1] != spec.obs_dim:
             raise ValueError(f"observations must have shape (n, {spec.obs_dim}), got {obs.shape}")
-        return np.asarray(act(actor_params, stats, jnp.asarray(obs)), np.float32)
+        return np.asarray(_jit_action(spec, actor_params, stats, jnp.asarray(obs)), np.float32)
 
     return policy
 

@@ -9,12 +9,14 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import threading
 import time
 from pathlib import Path
 from typing import Any
 
 import gymnasium
 import jax
+import numpy as np
 from tqdm.auto import tqdm
 
 import crazyflow_envs  # noqa: F401  (registers the env ids)
@@ -69,7 +71,21 @@ class _Run:
         self.spec = learner.spec(obs_dim)
         self.history: list[dict[str, Any]] = []
         self.t0 = time.perf_counter()
-        self.eval_s = 0.0  # time spent evaluating (the first evaluation compiles the eval env)
+        self.eval_s = 0.0  # time spent evaluating, waiting for the warm-up included
+        # Compile the evaluation env in the background while the learner compiles: XLA releases
+        # the GIL, so on a multi-core machine the first evaluation no longer waits for it.
+        self._warmup = threading.Thread(target=self._warm_up_evaluation, daemon=True)
+        self._warmup.start()
+
+    def _warm_up_evaluation(self) -> None:
+        from agents.evaluate import evaluate_policy
+
+        s = self.settings
+        try:
+            zero = lambda obs: np.zeros((len(obs), 4), np.float32)
+            evaluate_policy(zero, s.env.id, s.eval_episodes, s.seed + EVAL_SEED_OFFSET, s.env.kwargs, max_steps=1)
+        except Exception:  # the real evaluation raises the same error where it can be reported
+            pass
 
     def policy(self, state: Any) -> Any:  # noqa: ANN401
         """Deterministic NumPy policy of the learner state."""
@@ -80,6 +96,7 @@ class _Run:
         from agents.evaluate import evaluate_policy
 
         s, t0 = self.settings, time.perf_counter()
+        self._warmup.join()
         result = evaluate_policy(self.policy(state), s.env.id, s.eval_episodes, s.seed + EVAL_SEED_OFFSET, s.env.kwargs)
         entry = result | {"env_steps": int(env_steps), "wall_s": time.perf_counter() - self.t0}
         self.history.append(entry)

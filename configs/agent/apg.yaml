@@ -3,7 +3,7 @@ defaults:
   - agent_schema
 name: apg
 total_timesteps: 5000000
-learning_rate: 0.001
+learning_rate: 0.003
 net_arch: [64, 64]
 activation: tanh
 log_std_init: -1.0   # unused: the APG policy is deterministic

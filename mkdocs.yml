@@ -94,6 +94,7 @@ nav:
   - Training with Hydra: training.md
   - Inspecting rollouts with rerun: rerun.md
   - Benchmarks: benchmarks.md
+  - Reliability: reliability.md
   - API reference:
       - sim: api/sim.md
       - crazyflow_envs: api/crazyflow_envs.md

@@ -8,6 +8,7 @@ exclude_docs: |
   images/*.py
 hooks:
   - docs/_hooks/check_docstrings.py
+  - docs/_hooks/include_section.py
 
 theme:
   name: material

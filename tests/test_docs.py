@@ -103,3 +103,16 @@ def test_trailing_comments_become_field_docs():
     assert trailing_comment('NAME = "a # b"') is None
     assert trailing_comment("x = 1  # noqa: E501") is None
     assert trailing_comment("def f(  # fmt: skip") is None
+
+
+@pytest.mark.unit
+def test_include_section_stops_at_the_next_heading_of_its_level():
+    sys.path.insert(0, str(DOCS / "_hooks"))
+    try:
+        from include_section import extract_section
+    finally:
+        sys.path.pop(0)
+    text = "# T\n\n## A\n\nrow 1\n\n### A.1\n\n```\n## not a heading\n```\n\n## B\n\nother\n"
+    assert extract_section(text, "## A") == "row 1\n\n### A.1\n\n```\n## not a heading\n```"
+    assert extract_section(text, "## B") == "other"
+    assert extract_section(text, "## C") is None

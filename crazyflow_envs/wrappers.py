@@ -55,8 +55,10 @@ class _ObsTransform(VectorWrapper):
 
 
 class FlattenDictObservation(_ObsTransform):
-    """Flatten dict observations to one float32 vector, like Gymnasium's FlattenObservation, in every
-    autoreset mode (Gymnasium's refuses SAME_STEP, whose `final_obs` it would leave unflattened).
+    """Flatten dict observations to one float32 vector in every autoreset mode.
+
+    Same layout as Gymnasium's FlattenObservation, which refuses SAME_STEP (it would leave
+    `final_obs` unflattened).
     """
 
     def __init__(self, env: VectorEnv) -> None:

@@ -70,7 +70,7 @@ def train_sb3(settings: TrainSettings, run_dir: Path) -> dict[str, Any]:
         settings.success_threshold, run_dir / "evaluations.json", history,
     )  # fmt: skip
     checkpoints = CheckpointCallback(
-        save_freq=max(1, settings.checkpoint_every // settings.env.num_envs),
+        save_freq=max(1, settings.checkpoint_every // env.num_envs),  # env steps per call of the VecEnv
         save_path=str(run_dir / "checkpoints"),
         name_prefix=CHECKPOINT_PREFIX,
         save_vecnormalize=True,

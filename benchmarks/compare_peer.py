@@ -106,6 +106,12 @@ def plan(quick: bool) -> tuple[list[tuple], list[tuple], list[list[str]], list[l
     return steps, latency, cold, rss
 
 
+def median(xs: list[float]) -> float:
+    xs = sorted(xs)
+    n = len(xs)
+    return xs[n // 2] if n % 2 else 0.5 * (xs[n // 2 - 1] + xs[n // 2])
+
+
 def key(rec: dict) -> tuple:
     return (rec["bench"], *(rec.get(k) for k in KEYS.get(rec["bench"], ())))
 
@@ -120,32 +126,33 @@ def interleave(pairs, run_ours, run_peer, records: list[dict]) -> None:
                 print(json.dumps(rec), file=sys.stderr, flush=True)
 
 
+VALUE = {"sim_step": "drone_steps_per_s_median", "sim_step_latency": "latency_us_median",
+         "cold_start": "first_step10_s", "peak_rss": "peak_rss_mib"}  # fmt: skip
+
+
 def ratios(records: list[dict]) -> list[dict]:
-    by_key: dict[tuple, dict[str, dict]] = {}
+    """One row per configuration: medians over rounds of each side, and the median per-round ratio.
+
+    Throughput ratios are better above 1; latency, compile time and memory ratios below 1.
+    """
+    by_key: dict[tuple, dict[str, list[dict]]] = {}
     for rec in records:
-        if rec["bench"] in KEYS:
-            by_key.setdefault(key(rec), {})[rec["side"]] = rec
+        if rec["bench"] in KEYS and VALUE[rec["bench"]] in rec:
+            by_key.setdefault(key(rec), {}).setdefault(rec["side"], []).append(rec)
     rows = []
     for k, sides in by_key.items():
         if set(sides) != {"ours", "peer"}:
             continue
-        o, p = sides["ours"], sides["peer"]
+        field = VALUE[k[0]]
+        ours, peer = [r[field] for r in sides["ours"]], [r[field] for r in sides["peer"]]
+        per_round = [o / p for o, p in zip(ours, peer, strict=False)]
         row = {"bench": k[0], **dict(zip(KEYS[k[0]], k[1:], strict=True))}
-        if k[0] == "sim_step":
-            row.update(ours=o["drone_steps_per_s_median"], peer=p["drone_steps_per_s_median"])
-            row["ratio"] = row["ours"] / row["peer"]  # throughput: higher is better
-        elif k[0] == "sim_step_latency":
-            row.update(ours=o["latency_us_median"], peer=p["latency_us_median"])
-            row["ratio"] = row["ours"] / row["peer"]  # latency: lower is better
-        elif k[0] == "cold_start":
-            row.update(ours=o["first_step10_s"], peer=p["first_step10_s"])
-            row["ratio"] = row["ours"] / row["peer"]  # first step(10) incl. compile: lower is better
-            row["ctor_reset_first_step10_ratio"] = o["ctor_reset_first_step10_s"] / p["ctor_reset_first_step10_s"]
-            row["ours_ctor_reset_first_step10_s"] = o["ctor_reset_first_step10_s"]
-            row["peer_ctor_reset_first_step10_s"] = p["ctor_reset_first_step10_s"]
-        elif k[0] == "peak_rss":
-            row.update(ours=o["peak_rss_mib"], peer=p["peak_rss_mib"])
-            row["ratio"] = row["ours"] / row["peer"]
+        row.update(ours=median(ours), peer=median(peer), ratio=median(per_round), ratio_per_round=per_round)
+        if k[0] == "cold_start":
+            o = median([r["ctor_reset_first_step10_s"] for r in sides["ours"]])
+            p = median([r["ctor_reset_first_step10_s"] for r in sides["peer"]])
+            row.update(ours_ctor_reset_first_step10_s=o, peer_ctor_reset_first_step10_s=p,
+                       ctor_reset_first_step10_ratio=o / p)  # fmt: skip
         rows.append(row)
     return rows
 
@@ -153,6 +160,7 @@ def ratios(records: list[dict]) -> list[dict]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="4096 worlds and two latency configs only")
+    ap.add_argument("--rounds", type=int, default=1, help="repeat the throughput and latency pairs this often")
     ap.add_argument("--out", type=Path, default=None, help="write raw records and ratios (JSON lines) here")
     ns = ap.parse_args()
     started = datetime.datetime.now(datetime.UTC)
@@ -163,9 +171,12 @@ def main() -> None:
     t0 = time.perf_counter()
     try:
         interleave(cold, lambda a: [child(OURS, a)], lambda a: [child([str(PEER_PY), str(PEER_SCRIPT)], a)], records)
-        interleave(steps, lambda c: ours.call("bench_sim_step", *c), lambda c: peer.call("bench_sim_step", *c), records)
-        interleave(latency, lambda c: ours.call("bench_step_latency", *c),
-                   lambda c: peer.call("bench_step_latency", *c), records)  # fmt: skip
+        for r in range(ns.rounds):  # odd rounds flip the order within every pair once more
+            run_steps = steps if r % 2 == 0 else [steps[-1], *steps[:-1]]
+            interleave(run_steps, lambda c: ours.call("bench_sim_step", *c), lambda c: peer.call("bench_sim_step", *c),
+                       records)  # fmt: skip
+            interleave(latency if r % 2 == 0 else latency[::-1], lambda c: ours.call("bench_step_latency", *c),
+                       lambda c: peer.call("bench_step_latency", *c), records)  # fmt: skip
         interleave(rss, lambda a: [child(OURS, a)], lambda a: [child([str(PEER_PY), str(PEER_SCRIPT)], a)], records)
     finally:
         ours.close()
@@ -179,7 +190,7 @@ def main() -> None:
     print(json.dumps(meta))
     if ns.out:
         with ns.out.open("w") as f:
-            for rec in [*records, *[{"bench": "ratio", **r} for r in rows], meta]:
+            for rec in [*records, *[{**r, "bench": "ratio", "of": r["bench"]} for r in rows], meta]:
                 f.write(json.dumps(rec) + "\n")
 
 

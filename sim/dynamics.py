@@ -6,7 +6,7 @@ leading batch axes, so the same code serves one drone and (n_worlds, n_drones) d
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -36,7 +36,7 @@ def _poly2(coef: jax.Array, x: jax.Array) -> jax.Array:
 
 def _mix(row: int, per_motor: jax.Array) -> jax.Array:
     """Signed sum over motors with one row of the mixing matrix, (..., 4) -> (...,)."""
-    m = _MIX[row]
+    m = [float(x) for x in _MIX[row]]
     return m[0] * per_motor[..., 0] + m[1] * per_motor[..., 1] + m[2] * per_motor[..., 2] + m[3] * per_motor[..., 3]
 
 
@@ -86,7 +86,9 @@ def first_principles(state: SimState, rotor_cmd: jax.Array, params: SimParams) -
     return SimStateDeriv(vel=state.vel, ang_vel=w, acc=acc, ang_acc=ang_acc, rotor_acc=rotor_acc)
 
 
-def _so_rpy_common(state: SimState, rpyt_cmd: jax.Array, params: SimParams, thrust: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+def _so_rpy_common(
+    state: SimState, rpyt_cmd: jax.Array, params: SimParams, thrust: jax.Array
+) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Shared part of the fitted models: (rotation matrix, collective force world [N], body ang acc)."""
     rpy = quat_to_euler(state.quat)
     rpy_dot = ang_vel_to_euler_rates(rpy, state.ang_vel)

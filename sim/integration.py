@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -74,4 +74,3 @@ INTEGRATORS: dict[Integrator, IntegrateFn] = {
     Integrator.symplectic_euler: integrate_symplectic_euler,
     Integrator.rk4: integrate_rk4,
 }
-

@@ -58,13 +58,26 @@ def quat_to_matrix(q: jax.Array) -> jax.Array:
 
 
 def matvec(mat: jax.Array, vec: jax.Array) -> jax.Array:
-    """Batched mat @ vec for (..., n, m) and (..., m); elementwise so that XLA fuses it."""
-    return jnp.sum(mat * vec[..., None, :], axis=-1)
+    """Batched mat @ vec for (..., n, m) and (..., m), written out as scalar products and sums.
+
+    No reduction and no dot op: XLA fuses the whole product into the surrounding elementwise loop.
+    """
+    m = mat.shape[-1]
+    rows = [sum(mat[..., i, j] * vec[..., j] for j in range(m)) for i in range(mat.shape[-2])]
+    return jnp.stack(rows, axis=-1)
 
 
 def matvec_t(mat: jax.Array, vec: jax.Array) -> jax.Array:
     """Batched mat^T @ vec (world-to-body when mat is body-to-world)."""
-    return jnp.sum(mat * vec[..., :, None], axis=-2)
+    n = mat.shape[-2]
+    cols = [sum(mat[..., i, j] * vec[..., i] for i in range(n)) for j in range(mat.shape[-1])]
+    return jnp.stack(cols, axis=-1)
+
+
+def matmul_t(a: jax.Array, b: jax.Array) -> jax.Array:
+    """Batched a^T @ b of (..., 3, 3) matrices, written out (tiny batched dots do not fuse on the CPU)."""
+    rows = [jnp.stack([sum(a[..., k, i] * b[..., k, j] for k in range(3)) for j in range(3)], -1) for i in range(3)]
+    return jnp.stack(rows, axis=-2)
 
 
 def quat_to_euler(q: jax.Array) -> jax.Array:

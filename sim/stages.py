@@ -7,7 +7,7 @@ get the very same stage objects and therefore share one compiled step.
 from __future__ import annotations
 
 import functools
-from typing import Callable
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -27,16 +27,29 @@ def is_due(sim_steps: jax.Array, last_tick: jax.Array, period: int) -> jax.Array
     return (sim_steps - last_tick >= period) | (last_tick < 0)
 
 
-def _gated(due: jax.Array, period: int, tick: StageFn, data: SimData) -> SimData:
+def _gated(due: jax.Array | None, period: int, tick: StageFn, data: SimData) -> SimData:
     """Run `tick` only when some world is due; a controller that does not fire costs a compare."""
-    if period == 1:
+    if due is None:
         return tick(data)
-    return jax.lax.cond(jnp.any(due), tick, lambda d: d, data)
+    # Only the controller memories pass through the cond: everything else keeps its identity, so
+    # the step can tell loop invariants (parameters) from what changes.
+    controls = jax.lax.cond(jnp.any(due), lambda c: tick(data.replace(controls=c)).controls, lambda c: c, data.controls)
+    return data.replace(controls=controls)
 
 
-def _where(due: jax.Array, new: jax.Array, old: jax.Array) -> jax.Array:
-    """Select per world with a (W, 1) flag, broadcasting over the drone and component axes."""
+def _where(due: jax.Array | None, new: jax.Array, old: jax.Array) -> jax.Array:
+    """Select per world with a (W, 1) flag, broadcasting over the drone and component axes.
+
+    `due` is None for a controller that ticks at every sim step: then there is nothing to select.
+    """
+    if due is None:
+        return new
     return jnp.where(due.reshape(due.shape + (1,) * (new.ndim - due.ndim)), new, old)
+
+
+def _due(sim_steps: jax.Array, last_tick: jax.Array, period: int) -> jax.Array | None:
+    """`is_due` inside a stage; None when the controller runs at the sim rate (always due)."""
+    return None if period == 1 else is_due(sim_steps, last_tick, period)
 
 
 @functools.cache
@@ -47,14 +60,18 @@ def make_state_stage(drone: str, freq: int, state_freq: int) -> StageFn:
     def state_stage(data: SimData) -> SimData:
         gains = load_mellinger_params(drone)  # looked up at trace time: float32 or float64 gains
         ctrl, att = data.controls.state, data.controls.attitude
-        due = is_due(data.core.steps, ctrl.steps, period)
+        due = _due(data.core.steps, ctrl.steps, period)
 
         def tick(data: SimData) -> SimData:
             s = data.states
             cmd = _where(due, ctrl.staged_cmd, ctrl.cmd)
-            rpyt, pos_err_i = state2attitude(s.pos, s.quat, s.vel, cmd, ctrl.pos_err_i, params=gains, ctrl_freq=state_freq)
+            rpyt, pos_err_i = state2attitude(
+                s.pos, s.quat, s.vel, cmd, ctrl.pos_err_i, params=gains, ctrl_freq=state_freq
+            )
             new_ctrl = ctrl.replace(
-                cmd=cmd, steps=_where(due, data.core.steps, ctrl.steps), pos_err_i=_where(due, pos_err_i, ctrl.pos_err_i)
+                cmd=cmd,
+                steps=_where(due, data.core.steps, ctrl.steps),
+                pos_err_i=_where(due, pos_err_i, ctrl.pos_err_i),
             )
             new_att = att.replace(
                 staged_cmd=_where(due, rpyt, att.staged_cmd), ang_vel_des=_where(due, cmd[..., 10:13], att.ang_vel_des)
@@ -74,7 +91,7 @@ def make_attitude_stage(drone: str, freq: int, attitude_freq: int) -> StageFn:
     def attitude_stage(data: SimData) -> SimData:
         gains = load_mellinger_params(drone)  # looked up at trace time: float32 or float64 gains
         ctrl, ft = data.controls.attitude, data.controls.force_torque
-        due = is_due(data.core.steps, ctrl.steps, period)
+        due = _due(data.core.steps, ctrl.steps, period)
 
         def tick(data: SimData) -> SimData:
             s = data.states
@@ -105,7 +122,7 @@ def make_attitude_commit_stage(freq: int, attitude_freq: int) -> StageFn:
 
     def attitude_commit_stage(data: SimData) -> SimData:
         ctrl, p = data.controls.attitude, data.params
-        due = is_due(data.core.steps, ctrl.steps, period)
+        due = _due(data.core.steps, ctrl.steps, period)
 
         def tick(data: SimData) -> SimData:
             thrust = jnp.clip(ctrl.staged_cmd[..., 3:4], 4 * p.thrust_min, 4 * p.thrust_max)
@@ -126,7 +143,7 @@ def make_force_torque_stage(drone: str, freq: int, force_torque_freq: int) -> St
     def force_torque_stage(data: SimData) -> SimData:
         gains = load_mellinger_params(drone)  # looked up at trace time: float32 or float64 gains
         ctrl, rotor = data.controls.force_torque, data.controls.rotor_vel
-        due = is_due(data.core.steps, ctrl.steps, period)
+        due = _due(data.core.steps, ctrl.steps, period)
 
         def tick(data: SimData) -> SimData:
             cmd = _where(due, ctrl.staged_cmd, ctrl.cmd)
@@ -181,7 +198,13 @@ def increment_steps(data: SimData) -> SimData:
 
 
 def make_control_stages(
-    control: Control, dynamics: Dynamics, drone: str, freq: int, state_freq: int, attitude_freq: int, force_torque_freq: int
+    control: Control,
+    dynamics: Dynamics,
+    drone: str,
+    freq: int,
+    state_freq: int,
+    attitude_freq: int,
+    force_torque_freq: int,
 ) -> dict[str, StageFn]:
     """Controller stages of a configuration, in execution order."""
     stages: dict[str, StageFn] = {}

@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from sim.params import check_drone, controller_table, mixing_matrix
-from sim.rotation import euler_to_matrix, matrix_to_euler, quat_to_matrix
+from sim.rotation import euler_to_matrix, matmul_t, matrix_to_euler, quat_to_matrix
 
 _MIX = mixing_matrix()
 
@@ -139,7 +139,12 @@ def _vee_of_antisym(mat: jax.Array) -> jax.Array:
 
 def _mix_rows(pwm_per_axis: jax.Array) -> jax.Array:
     """Per-motor contributions sum_k M[k, i] x_k for x (..., 3) -> (..., 4)."""
-    return jnp.stack([sum(_MIX[k, i] * pwm_per_axis[..., k] for k in range(3)) for i in range(4)], axis=-1)
+    return jnp.stack([sum(float(_MIX[k, i]) * pwm_per_axis[..., k] for k in range(3)) for i in range(4)], axis=-1)
+
+
+def _mix_sum(row: int, per_motor: jax.Array) -> jax.Array:
+    """sum_i M[row, i] x_i for x (..., 4) -> (...,), written out so that it fuses."""
+    return sum(float(_MIX[row, i]) * per_motor[..., i] for i in range(4))
 
 
 def attitude2force_torque(
@@ -180,11 +185,11 @@ def attitude2force_torque(
     thrust = cmd[..., 3:4]
     rot = quat_to_matrix(quat)
     rot_des = euler_to_matrix(cmd[..., :3])
-    rot_err = jnp.swapaxes(rot_des, -1, -2) @ rot
+    rot_err = matmul_t(rot_des, rot)
     e_r = _vee_of_antisym(rot_err)
     e_w = ang_vel_des - ang_vel
     delta = ((ang_vel_des - prev_ang_vel_des) - (ang_vel - prev_ang_vel)) / dt
-    delta = delta.at[..., 2].set(0.0)
+    delta = delta * jnp.array([1.0, 1.0, 0.0], delta.dtype)  # no derivative term on yaw
     r_int_error = jnp.clip(r_int_error - e_r * dt, -params.att_integral_limit, params.att_integral_limit)
     tau = -params.kR * e_r + params.kw * e_w + params.ki_m * r_int_error + params.kd_omega * delta
     tau = jnp.clip(tau, -params.torque_pwm_max, params.torque_pwm_max)
@@ -196,7 +201,7 @@ def attitude2force_torque(
     motor_force = pwm * params.thrust_max / params.pwm_max
     arm, kappa = params.arm_length, params.yaw_torque_per_thrust
     torques = jnp.stack(
-        [arm * (motor_force @ _MIX[0]), arm * (motor_force @ _MIX[1]), kappa * (motor_force @ _MIX[2])], axis=-1
+        [arm * _mix_sum(0, motor_force), arm * _mix_sum(1, motor_force), kappa * _mix_sum(2, motor_force)], -1
     )
     force_torque = jnp.concatenate([jnp.sum(motor_force, axis=-1, keepdims=True), torques], axis=-1)
     return force_torque, r_int_error

@@ -45,7 +45,7 @@ def record_evaluation(settings: TrainSettings, run_dir: Path, n_worlds: int = 4)
         record_rollout(
             env, make_policy(policy, env.unwrapped), path, steps=env.unwrapped.cfg.max_episode_steps + 1,
             worlds=range(n_worlds), seed=settings.seed + EVAL_SEED_OFFSET, until_all_done=True,
-            application_id=f"crazyflow_envs/{run_dir.name}",
+            application_id=f"crazyflow_envs_{run_dir.name}",  # rerun ids are entry names: no "/"
         )  # fmt: skip
     except RuntimeError as e:  # rerun disabled by RERUN=off
         warnings.warn(f"no evaluation recording: {e}", stacklevel=2)

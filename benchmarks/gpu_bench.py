@@ -1,6 +1,6 @@
 """GPU grid of the simulator and env benchmarks (the peer's `crazyflow_gpu_bench.py` grid, ours).
 
-    python benchmarks/gpu_bench.py [deadline_s]    # JSON lines; run on a machine with a GPU
+    python benchmarks/gpu_bench.py [deadline_s] [--quick]   # JSON lines; --quick: 1,048,576 worlds only
 """
 
 from __future__ import annotations
@@ -28,12 +28,15 @@ GRID = [
 ]
 
 
-def main(deadline_s: float) -> None:
+QUICK_GRID = [(dyn, ctrl, integ, [1048576], n) for dyn, ctrl, integ, _, n in GRID]
+
+
+def main(deadline_s: float, quick: bool = False) -> None:
     emit({"bench": "env", "jax": jax.__version__, "devices": [str(d) for d in jax.devices()]})
     Sim.__init__ = functools.partialmethod(Sim.__init__, device="gpu")
     st.TRIAL_S = 0.5
     deadline = time.time() + deadline_s
-    for dyn, ctrl, integ, worlds, n_steps in GRID:
+    for dyn, ctrl, integ, worlds, n_steps in QUICK_GRID if quick else GRID:
         for w in worlds:
             if time.time() > deadline:
                 break
@@ -42,7 +45,7 @@ def main(deadline_s: float) -> None:
             except Exception as e:  # noqa: BLE001  (one failure must not end the run)
                 rec = {"bench": "sim_step", "dynamics": dyn, "n_worlds": w, "error": repr(e)[:300]}
             emit(rec | {"device": "gpu"})
-    for n in [1024, 16384, 131072, 1048576]:
+    for n in [1048576] if quick else [1024, 16384, 131072, 1048576]:
         if time.time() > deadline:
             break
         try:
@@ -52,4 +55,4 @@ def main(deadline_s: float) -> None:
 
 
 if __name__ == "__main__":
-    main(float(sys.argv[1]) if len(sys.argv) > 1 else 300.0)
+    main(float(sys.argv[1]) if len(sys.argv) > 1 else 300.0, quick="--quick" in sys.argv)

@@ -20,10 +20,10 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 PEER_DIR = ROOT.parent / "shared" / "peer"
-OURS = (
-    "import json, benchmarks.env_throughput as b; print(json.dumps(b.bench_gym('DroneReachPos-v0', {n}, False, {kw})))"
-)
-PEER = "import json, crazyflow_bench as cb; print(json.dumps(cb.bench_gym('DroneReachPos-v0', {n}, True, env_kwargs={kw})))"
+# Both sides convert every step's outputs to NumPy, as a NumPy or Torch learner needs them.
+_CALL = "print(json.dumps({mod}.bench_gym('DroneReachPos-v0', {{n}}, {args})))"
+OURS = "import json, benchmarks.env_throughput as b; " + _CALL.format(mod="b", args="False, {kw}")
+PEER = "import json, crazyflow_bench as cb; " + _CALL.format(mod="cb", args="True, env_kwargs={kw}")
 
 
 def run(python: str, code: str, path: Path) -> dict:

@@ -20,15 +20,19 @@ _STEPS = re.compile(rf"{CHECKPOINT_PREFIX}_(\d+)_steps\.zip$")
 
 
 def latest_checkpoint(run_dir: Path) -> Path | None:
-    """The checkpoint with the most steps in `run_dir/checkpoints`, else `run_dir/model.zip`, else None."""
+    """The newest model of a run: `model.zip` of a finished run, else the checkpoint with the most steps.
+
+    A run writes `model.zip` only when it ends, after its last periodic checkpoint, so the final
+    model wins; a run that was killed has only checkpoints.
+    """
+    final = run_dir / "model.zip"
+    if final.exists():
+        return final
     ckpts = sorted(
         ((int(m.group(1)), p) for p in (run_dir / "checkpoints").glob("*.zip") if (m := _STEPS.search(p.name))),
         key=lambda t: t[0],
     )
-    if ckpts:
-        return ckpts[-1][1]
-    final = run_dir / "model.zip"
-    return final if final.exists() else None
+    return ckpts[-1][1] if ckpts else None
 
 
 def vecnormalize_path(model_path: Path) -> Path:

@@ -92,7 +92,9 @@ class TrainSettings:
         checkpoint_every: env steps between checkpoints.
         resume: run folder or checkpoint file to continue from; its step count carries on.
         record: record evaluation rollouts with rerun into the run folder.
-        torch_threads: threads for PyTorch (0 = PyTorch's default).
+        torch_threads: threads for PyTorch (0 = PyTorch's default). One by default: the networks
+            are small, and PyTorch's worker threads spinning against JAX's thread pool made SB3's
+            PPO updates 35x slower on 2 cores (540 vs 18,900 env steps/s measured).
 
     """
 
@@ -105,7 +107,7 @@ class TrainSettings:
     checkpoint_every: int = 200_000
     resume: str | None = None
     record: bool = True
-    torch_threads: int = 0
+    torch_threads: int = 1
 
     def __post_init__(self) -> None:
         for name in ("eval_every", "eval_episodes", "checkpoint_every"):
@@ -113,6 +115,8 @@ class TrainSettings:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if not 0.0 < self.success_threshold <= 1.0:
             raise ValueError(f"success_threshold must be in (0, 1], got {self.success_threshold}")
+        if self.torch_threads < 0:
+            raise ValueError(f"torch_threads must be >= 0, got {self.torch_threads}")
         if self.seed < 0:
             raise ValueError(f"seed must be >= 0, got {self.seed}")
 

@@ -15,6 +15,7 @@ success_threshold: 0.95
 checkpoint_every: 200000
 resume: null
 record: true
+torch_threads: 1   # PyTorch threads; more fight JAX for the cores (see agents/config.py)
 
 hydra:
   run:

@@ -41,7 +41,8 @@ def main() -> None:
     for n in ns.threads:
         out = subprocess.run([sys.executable, "-c", CHILD.format(threads=n)], capture_output=True, text=True, env=env)
         lines = [ln for ln in out.stdout.splitlines() if ln.startswith("{")]
-        print(lines[-1] if lines else json.dumps({"bench": "sb3_threads", "torch_threads": n, "error": out.stderr[-300:]}))
+        failed = {"bench": "sb3_threads", "torch_threads": n, "error": out.stderr[-300:]}
+        print(lines[-1] if lines else json.dumps(failed))
 
 
 if __name__ == "__main__":

@@ -82,6 +82,7 @@ class BatchedSwarmEnv:
         action_scale: mapping of actions in [-1, 1] to commands.
         autoreset: reset finished worlds in the same step.
         device: "cpu" or "gpu".
+        devices: None (one device) or the number / list of devices to shard the worlds over.
         seed: seed of the first reset when `reset` gets none.
 
     """
@@ -95,7 +96,7 @@ class BatchedSwarmEnv:
         success_radius: float = 0.1, success_speed: float = 0.25, hold_time: float = 0.5,
         max_slot_error: float = 3.0, start_speed: tuple[float, float] = (0.4, 0.2),
         action_scale: ActionScale | None = None, autoreset: bool = True,
-        device: str = "cpu", seed: int | None = None,
+        device: str = "cpu", devices: int | list | None = None, seed: int | None = None,
     ) -> None:  # fmt: skip
         self.num_worlds = _positive_int(num_worlds, "num_worlds")
         self.n_drones = _positive_int(n_drones, "n_drones")
@@ -112,7 +113,7 @@ class BatchedSwarmEnv:
         self.sim = Sim(
             n_worlds=self.num_worlds, n_drones=self.n_drones, drone=drone, dynamics=dynamics, control=control,
             integrator=integrator, freq=sim_freq, state_freq=min(self.freq, 100) if control == "state" else 100,
-            attitude_freq=attitude_freq, device=device,
+            attitude_freq=attitude_freq, device=device, devices=devices,
         )  # fmt: skip
         weights = dict(core.DEFAULT_WEIGHTS)
         for k, v in (reward_weights or {}).items():
@@ -199,7 +200,7 @@ class BatchedSwarmEnv:
             raise ValueError(f"actions must be a numeric array of shape {expected}, got dtype {arr.dtype}")
         if tuple(arr.shape) != expected:
             raise ValueError(f"actions must have shape {expected}, got {tuple(arr.shape)}")
-        return jnp.asarray(arr, self._state.prev_action.dtype)
+        return self.sim._place(jnp.asarray(arr, self._state.prev_action.dtype))
 
     @property
     def state(self) -> core.SwarmState:

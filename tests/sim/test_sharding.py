@@ -104,3 +104,31 @@ def test_sharded_env_matches_one_device():
                JAX_PLATFORMS="cpu")  # fmt: skip
     proc = subprocess.run([sys.executable, "-c", ENV_SCRIPT], capture_output=True, text=True, env=env, timeout=600)
     assert proc.returncode == 0 and "ENV-SHARDING-OK" in proc.stdout, proc.stderr[-3000:]
+
+
+SWARM_SCRIPT = textwrap.dedent(
+    """
+    import jax, numpy as np
+    from crazyflow_envs.swarm import BatchedSwarmEnv
+    def run(devices):
+        env = BatchedSwarmEnv(num_worlds=4, n_drones=3, devices=devices, seed=2)
+        obs = env.reset(seed=2)[0]
+        rng = np.random.default_rng(0)
+        out = [env.step(rng.uniform(-1, 1, (4, 3, 4)).astype(np.float32))[0] for _ in range(10)]
+        return env, out
+    env1, a = run(None)
+    env4, b = run(4)
+    for x, y in zip(a, b):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-5)
+    assert len(env4.sim.data.states.pos.sharding.device_set) == 4
+    print("SWARM-SHARDING-OK")
+    """
+)
+
+
+@pytest.mark.integration
+def test_sharded_swarm_matches_one_device():
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", PYTHONPATH=str(ROOT),
+               JAX_PLATFORMS="cpu")  # fmt: skip
+    proc = subprocess.run([sys.executable, "-c", SWARM_SCRIPT], capture_output=True, text=True, env=env, timeout=600)
+    assert proc.returncode == 0 and "SWARM-SHARDING-OK" in proc.stdout, proc.stderr[-3000:]

@@ -19,15 +19,15 @@ from typing import Any
 
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.vec_env import VecEnv
 
+from agents.vec_env import BatchedVecEnv
 from crazyflow_envs.swarm import BatchedSwarmEnv
 
 #: `env.name` of the training config that selects the swarm (configs/env/swarm.yaml).
 SWARM_ENV_NAME = "swarm"
 
 
-class SwarmSB3VecEnv(VecEnv):
+class SwarmSB3VecEnv(BatchedVecEnv):
     """SB3 view of a `BatchedSwarmEnv` with autoreset: num_envs = num_worlds * n_drones.
 
     Args:
@@ -86,35 +86,10 @@ class SwarmSB3VecEnv(VecEnv):
         self.alive = np.where(world_done, True, info["alive"].reshape(n))
         return obs.reshape(n, -1).copy(), reward.reshape(n).astype(np.float32), dones, infos
 
-    def close(self) -> None:
-        """Close the underlying env."""
-        self.env.close()
-
     def seed(self, seed: int | None = None) -> Sequence[None | int]:
         """Seed the next `reset()` (the batch shares one key, so one seed seeds all entries)."""
         self._seed = seed
         return [seed] * self.num_envs
-
-    def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:  # noqa: ANN401
-        """Return the batched env's attribute, repeated for each index."""
-        return [getattr(self.env, attr_name)] * len(self._get_indices(indices))
-
-    def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:  # noqa: ANN401
-        """Entries share one batched env; their attributes cannot differ."""
-        raise NotImplementedError("SwarmSB3VecEnv wraps one batched env; its attributes cannot differ per entry")
-
-    def env_method(self, method_name: str, *method_args: Any, indices: Any = None, **method_kwargs: Any) -> list[Any]:  # noqa: ANN401
-        """Call a method of the batched env once; the result repeated for each index."""
-        result = getattr(self.env, method_name)(*method_args, **method_kwargs)
-        return [result] * len(self._get_indices(indices))
-
-    def env_is_wrapped(self, wrapper_class: type, indices: Any = None) -> list[bool]:  # noqa: ANN401
-        """No Gymnasium wrappers sit between this adapter and the env."""
-        return [False] * len(self._get_indices(indices))
-
-    def get_images(self) -> Sequence[np.ndarray | None]:
-        """One RGB image of world 0."""
-        return [self.env.render()]
 
 
 def make_swarm_sb3_vec_env(num_worlds: int, seed: int | None = None, **env_kwargs: Any) -> SwarmSB3VecEnv:  # noqa: ANN401

@@ -25,7 +25,43 @@ def flatten_obs(obs: dict[str, np.ndarray], keys: Sequence[str]) -> np.ndarray:
     return np.concatenate([obs[k].reshape(obs[k].shape[0], -1) for k in keys], axis=-1).astype(np.float32)
 
 
-class SB3VecEnv(VecEnv):
+class BatchedVecEnv(VecEnv):
+    """SB3 plumbing shared by the adapters over one batched env (`self.env`).
+
+    Attributes, method calls and images come from that one env and repeat for each entry.
+    """
+
+    env: Any
+
+    def close(self) -> None:
+        """Close the underlying env."""
+        self.env.close()
+
+    def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:  # noqa: ANN401
+        """The batched env's attribute, repeated for each index."""
+        return [getattr(self.env, attr_name)] * len(self._get_indices(indices))
+
+    def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:  # noqa: ANN401
+        """Setting attributes per entry is not possible on one batched env."""
+        raise NotImplementedError(
+            f"{type(self).__name__} wraps one batched env; its attributes cannot differ per entry"
+        )
+
+    def env_method(self, method_name: str, *method_args: Any, indices: Any = None, **method_kwargs: Any) -> list[Any]:  # noqa: ANN401
+        """Call a method of the batched env once and repeat the result for each index."""
+        result = getattr(self.env, method_name)(*method_args, **method_kwargs)
+        return [result] * len(self._get_indices(indices))
+
+    def env_is_wrapped(self, wrapper_class: type, indices: Any = None) -> list[bool]:  # noqa: ANN401
+        """No Gymnasium wrappers sit between this adapter and the env."""
+        return [False] * len(self._get_indices(indices))
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        """One RGB image of world 0 (the batch renders one world)."""
+        return [self.env.render()]
+
+
+class SB3VecEnv(BatchedVecEnv):
     """SB3 view of a `DroneVecEnv` (created in SAME_STEP autoreset mode).
 
     Args:
@@ -80,35 +116,10 @@ class SB3VecEnv(VecEnv):
                 }
         return infos
 
-    def close(self) -> None:
-        """Close the underlying env."""
-        self.env.close()
-
     def seed(self, seed: int | None = None) -> Sequence[None | int]:
         """Seed the next `reset()` (one seed for the whole batch, as the batch shares one key)."""
         self._seeds = [None if seed is None else seed + i for i in range(self.num_envs)]
         return self._seeds
-
-    def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:  # noqa: ANN401
-        """The batched env's attribute, repeated for each index."""
-        return [getattr(self.env, attr_name)] * len(self._get_indices(indices))
-
-    def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:  # noqa: ANN401
-        """Setting attributes per env is not possible on one batched env."""
-        raise NotImplementedError("SB3VecEnv wraps one batched env; its attributes cannot differ per env")
-
-    def env_method(self, method_name: str, *method_args: Any, indices: Any = None, **method_kwargs: Any) -> list[Any]:  # noqa: ANN401
-        """Call a method of the batched env once and repeat the result for each index."""
-        result = getattr(self.env, method_name)(*method_args, **method_kwargs)
-        return [result] * len(self._get_indices(indices))
-
-    def env_is_wrapped(self, wrapper_class: type, indices: Any = None) -> list[bool]:  # noqa: ANN401
-        """No Gymnasium wrappers sit between this adapter and the env."""
-        return [False] * len(self._get_indices(indices))
-
-    def get_images(self) -> Sequence[np.ndarray | None]:
-        """One RGB image of world 0 (the batch renders one world)."""
-        return [self.env.render()]
 
 
 def make_sb3_vec_env(env_id: str, num_envs: int, seed: int | None = None, **env_kwargs: Any) -> SB3VecEnv:

@@ -21,13 +21,14 @@ import json
 import os
 import platform
 import resource
-import statistics
 import subprocess
 import sys
 import time
 
 SCRIPT = os.path.abspath(__file__)
 sys.path.insert(0, os.path.dirname(os.path.dirname(SCRIPT)))  # the repository root, for `import sim`
+from benchmarks.timing import emit, timed_trials  # noqa: E402
+
 TRIALS = 7
 TRIAL_S = 0.25
 MEASURE_CAP_S = 45.0
@@ -36,10 +37,6 @@ N_WORLDS = (1, 16, 256, 4096, 16384)
 DYNAMICS = ("first_principles", "so_rpy", "so_rpy_rotor", "so_rpy_rotor_drag")
 CONTROLS = ("attitude", "state")
 INTEGRATORS = ("euler", "rk4")
-
-
-def emit(rec: dict) -> None:
-    print(json.dumps(rec), flush=True)
 
 
 def _vm_hwm_mib() -> float | None:
@@ -77,27 +74,8 @@ def _set_cmd(sim, control: str, cmd) -> None:
 
 
 def _timed_trials(fn, block, units_per_call: float, est_call_s: float) -> dict:
-    calls = max(1, int(TRIAL_S / max(est_call_s, 1e-7)))
-    rates, per_call = [], []
-    t_start = time.perf_counter()
-    for _ in range(TRIALS):
-        t0 = time.perf_counter()
-        for _ in range(calls):
-            fn()
-        block()
-        dt = time.perf_counter() - t0
-        rates.append(units_per_call * calls / dt)
-        per_call.append(dt / calls)
-        if time.perf_counter() - t_start > MEASURE_CAP_S:
-            break
-    return {
-        "median": statistics.median(rates),
-        "min": min(rates),
-        "max": max(rates),
-        "per_call_ms_median": statistics.median(per_call) * 1e3,
-        "trials": len(rates),
-        "calls_per_trial": calls,
-    }
+    """The shared median-of-trials timing, with this module's (patchable) trial length."""
+    return timed_trials(fn, block, units_per_call, est_call_s, trial_s=TRIAL_S)
 
 
 def bench_sim_step(

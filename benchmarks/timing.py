@@ -17,9 +17,12 @@ def emit(rec: dict) -> None:
     print(json.dumps(rec), flush=True)
 
 
-def timed_trials(fn: Callable[[], None], block: Callable[[], None], units_per_call: float, est_call_s: float) -> dict:
-    """Median, min and max of `units_per_call / seconds` over TRIALS trials of about TRIAL_S each."""
-    calls = max(1, int(TRIAL_S / max(est_call_s, 1e-7)))
+def timed_trials(
+    fn: Callable[[], None], block: Callable[[], None], units_per_call: float, est_call_s: float,
+    trial_s: float = TRIAL_S,
+) -> dict:  # fmt: skip
+    """Median, min and max of `units_per_call / seconds` over TRIALS trials of about `trial_s` s each."""
+    calls = max(1, int(trial_s / max(est_call_s, 1e-7)))
     rates, per_call = [], []
     t_start = time.perf_counter()
     for _ in range(TRIALS):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import time
 from pathlib import Path
@@ -107,7 +106,3 @@ def train_sb3(settings: TrainSettings, run_dir: Path) -> dict[str, Any]:
     plot_learning_curve(evaluator.history, run_dir / "learning_curve.png", f"{settings.env.id} / {settings.agent.name}")
     return summary
 
-
-def settings_dict(settings: TrainSettings) -> dict[str, Any]:
-    """Plain-dict form of the settings (for config.yaml)."""
-    return dataclasses.asdict(settings)

@@ -21,7 +21,7 @@ from sim import Control, Dynamics
 from sim.state import SimData
 from sim.structs import pytree_dataclass
 
-NEXT_STEP, SAME_STEP, DISABLED = "NextStep", "SameStep", "Disabled"
+NEXT_STEP, SAME_STEP = "NextStep", "SameStep"  # anything else: autoreset disabled
 
 
 @dataclasses.dataclass(frozen=True)

@@ -19,7 +19,6 @@ from sim.state import SimData
 
 StepFn = Callable[[SimData, int], SimData]
 ResetStageFn = Callable[[SimData, jax.Array], SimData]
-ResetFn = Callable[[SimData, SimData, jax.Array | None], SimData]
 
 
 @functools.cache

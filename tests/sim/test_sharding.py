@@ -16,6 +16,15 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 
+
+def _run_on_4_devices(script: str, marker: str) -> None:
+    """Run `script` in a fresh interpreter whose CPU is split into 4 devices; it prints `marker` on success."""
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", PYTHONPATH=str(ROOT),
+               JAX_PLATFORMS="cpu")  # fmt: skip
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=600)
+    assert proc.returncode == 0 and marker in proc.stdout, proc.stderr[-3000:]
+
+
 SCRIPT = textwrap.dedent(
     """
     import jax, numpy as np
@@ -60,10 +69,7 @@ SCRIPT = textwrap.dedent(
 
 @pytest.mark.integration
 def test_sharded_run_matches_one_device_and_stays_sharded():
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", PYTHONPATH=str(ROOT),
-               JAX_PLATFORMS="cpu")  # fmt: skip
-    proc = subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True, text=True, env=env, timeout=600)
-    assert proc.returncode == 0 and "SHARDING-OK" in proc.stdout, proc.stderr[-3000:]
+    _run_on_4_devices(SCRIPT, "SHARDING-OK")
 
 
 def test_bad_devices_argument():
@@ -100,10 +106,7 @@ ENV_SCRIPT = textwrap.dedent(
 
 @pytest.mark.integration
 def test_sharded_env_matches_one_device():
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", PYTHONPATH=str(ROOT),
-               JAX_PLATFORMS="cpu")  # fmt: skip
-    proc = subprocess.run([sys.executable, "-c", ENV_SCRIPT], capture_output=True, text=True, env=env, timeout=600)
-    assert proc.returncode == 0 and "ENV-SHARDING-OK" in proc.stdout, proc.stderr[-3000:]
+    _run_on_4_devices(ENV_SCRIPT, "ENV-SHARDING-OK")
 
 
 SWARM_SCRIPT = textwrap.dedent(
@@ -128,7 +131,4 @@ SWARM_SCRIPT = textwrap.dedent(
 
 @pytest.mark.integration
 def test_sharded_swarm_matches_one_device():
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", PYTHONPATH=str(ROOT),
-               JAX_PLATFORMS="cpu")  # fmt: skip
-    proc = subprocess.run([sys.executable, "-c", SWARM_SCRIPT], capture_output=True, text=True, env=env, timeout=600)
-    assert proc.returncode == 0 and "SWARM-SHARDING-OK" in proc.stdout, proc.stderr[-3000:]
+    _run_on_4_devices(SWARM_SCRIPT, "SWARM-SHARDING-OK")

@@ -13,6 +13,7 @@ from typing import Any
 
 SB3_AGENTS = ("ppo", "sac", "td3")
 JAX_AGENTS = ("ppo_jax", "apg")
+LR_SCHEDULES = ("constant", "linear")
 ACTIVATIONS = ("tanh", "relu", "elu", "silu")
 
 
@@ -50,6 +51,8 @@ class AgentSettings:
         name: ppo, sac, td3 (Stable-Baselines3) or ppo_jax, apg (JAX-native).
         total_timesteps: training budget in env steps.
         learning_rate: optimiser step size.
+        learning_rate_schedule: "constant", or "linear" from `learning_rate` down to zero at
+            `total_timesteps` (Stable-Baselines3 agents only).
         net_arch: hidden layer sizes of the policy (and value) networks.
         activation: hidden activation: tanh, relu, elu or silu.
         log_std_init: initial log standard deviation of the Gaussian policy.
@@ -60,6 +63,7 @@ class AgentSettings:
     name: str = "ppo"
     total_timesteps: int = 3_000_000
     learning_rate: float = 1e-3
+    learning_rate_schedule: str = "constant"
     net_arch: list[int] = dataclasses.field(default_factory=lambda: [64, 64])
     activation: str = "tanh"
     log_std_init: float = -1.0
@@ -72,6 +76,15 @@ class AgentSettings:
             raise ValueError(f"agent.total_timesteps must be >= 1, got {self.total_timesteps}")
         if not (math.isfinite(self.learning_rate) and self.learning_rate > 0):
             raise ValueError(f"agent.learning_rate must be a positive number, got {self.learning_rate}")
+        if self.learning_rate_schedule not in LR_SCHEDULES:
+            raise ValueError(
+                f"agent.learning_rate_schedule={self.learning_rate_schedule!r} is unknown; "
+                f"expected one of {LR_SCHEDULES}"
+            )
+        if self.learning_rate_schedule != "constant" and self.name in JAX_AGENTS:
+            raise ValueError(
+                f"agent.learning_rate_schedule={self.learning_rate_schedule!r}: {self.name} supports only 'constant'"
+            )
         if not self.net_arch or any(n < 1 for n in self.net_arch):
             raise ValueError(f"agent.net_arch must be a non-empty list of positive sizes, got {self.net_arch}")
         if self.activation not in ACTIVATIONS:

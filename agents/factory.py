@@ -10,6 +10,7 @@ import torch
 from stable_baselines3 import PPO, SAC, TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.noise import NormalActionNoise
+from stable_baselines3.common.utils import LinearSchedule
 from stable_baselines3.common.vec_env import VecEnv
 
 from agents.config import AgentSettings
@@ -43,6 +44,13 @@ def policy_kwargs(agent: AgentSettings) -> dict[str, Any]:
     return kwargs
 
 
+def learning_rate(agent: AgentSettings) -> float | LinearSchedule:
+    """SB3's learning rate: a constant, or a function of the remaining progress (1 at the start, 0 at the end)."""
+    if agent.learning_rate_schedule == "linear":
+        return LinearSchedule(agent.learning_rate, 0.0, 1.0)
+    return agent.learning_rate
+
+
 def make_algorithm(agent: AgentSettings, env: VecEnv, seed: int, tensorboard_log: str | None = None) -> BaseAlgorithm:
     """A fresh SB3 algorithm of `agent.name` on `env`."""
     check_algorithm_kwargs(agent)
@@ -53,7 +61,7 @@ def make_algorithm(agent: AgentSettings, env: VecEnv, seed: int, tensorboard_log
     return ALGORITHMS[agent.name](
         "MlpPolicy",
         env,
-        learning_rate=agent.learning_rate,
+        learning_rate=learning_rate(agent),
         policy_kwargs=policy_kwargs(agent),
         seed=seed,
         tensorboard_log=tensorboard_log,

@@ -105,4 +105,3 @@ def train_sb3(settings: TrainSettings, run_dir: Path) -> dict[str, Any]:
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
     plot_learning_curve(evaluator.history, run_dir / "learning_curve.png", f"{settings.env.id} / {settings.agent.name}")
     return summary
-

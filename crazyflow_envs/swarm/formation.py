@@ -73,17 +73,25 @@ def draw_slots(
     return slots, shape, spacing
 
 
-def assign_slots(start: jax.Array, slots: jax.Array) -> jax.Array:
-    """Give each drone a slot, greedily: drone 0 takes its nearest slot, drone 1 the nearest left, ...
+def assign_slots(start: jax.Array, slots: jax.Array, sweeps: int = 4) -> jax.Array:
+    """Give each drone a slot: greedy nearest slots, then pairwise swaps that shorten the squared paths.
+
+    The greedy pass (drone 0 takes its nearest slot, drone 1 the nearest left, ...) leaves the last
+    drones long paths that cross the others'. The swap passes then visit every drone in turn and
+    swap its slot with the partner whose swap lowers the sum of squared start-to-slot distances
+    most. Where no swap improves, drones flying straight to their slots and arriving together keep
+    every pair at least 1/sqrt(2) of the smaller of its start and slot separations apart (the
+    pairwise argument of Turpin et al., "CAPT: Concurrent assignment and planning of trajectories
+    for multiple robots", IJRR 2014); greedy alone sends some pairs straight through each other.
 
     Args:
         start: (W, D, 3) drone positions [m].
         slots: (W, D, 3) slot positions [m].
+        sweeps: passes over all drones; each pass is D steps of O(W D) work. Four reach a
+            swap-free assignment in nearly every world of up to a few dozen drones.
 
     Returns:
-        (W, D, 3) the slot of each drone. Greedy is not optimal (Hungarian would be, at O(D^3)
-        sequential work), but it costs D steps of O(W D) and avoids most long crossing paths.
-
+        (W, D, 3) the slot of each drone.
     """
     n = start.shape[1]
     cost = jnp.linalg.norm(start[:, :, None, :] - slots[:, None, :, :], axis=-1)  # (W, drone, slot)
@@ -95,4 +103,21 @@ def assign_slots(start: jax.Array, slots: jax.Array) -> jax.Array:
 
     init = (jnp.zeros(cost.shape[::2], bool), jnp.zeros(cost.shape[:2], jnp.int32))
     _, choice = jax.lax.fori_loop(0, n, take, init)
-    return jnp.take_along_axis(slots, choice[..., None], axis=1)
+    assigned = jnp.take_along_axis(slots, choice[..., None], axis=1)
+    return jax.lax.fori_loop(0, sweeps * n, lambda k, a: _best_swap(start, a, k % n), assigned)
+
+
+def _best_swap(start: jax.Array, assigned: jax.Array, i: jax.Array) -> jax.Array:
+    """Swap drone i's slot with the partner that lowers the summed squared distances most, if any does."""
+    sq = lambda a, b: jnp.sum((a - b) ** 2, axis=-1)  # noqa: E731
+    start_i = jax.lax.dynamic_index_in_dim(start, i, axis=1)  # (W, 1, 3)
+    slot_i = jax.lax.dynamic_index_in_dim(assigned, i, axis=1)
+    gain = sq(start_i, slot_i) + sq(start, assigned) - sq(start_i, assigned) - sq(start, slot_i)  # (W, D)
+    j = jnp.argmax(gain, axis=-1)
+    # A relative threshold: swaps that gain only rounding error would cycle.
+    do = jnp.take_along_axis(gain, j[:, None], axis=1)[:, 0] > 1e-9 * (1.0 + jnp.sum(sq(start, assigned), -1))
+    slot_j = jnp.take_along_axis(assigned, j[:, None, None], axis=1)  # (W, 1, 3)
+    drones = jnp.arange(assigned.shape[1])
+    new = jnp.where((drones == i)[None, :, None], slot_j, assigned)
+    new = jnp.where((drones[None, :] == j[:, None])[..., None], slot_i, new)
+    return jnp.where(do[:, None, None], new, assigned)

@@ -52,11 +52,23 @@ def test_default_is_ppo_on_reach_pos():
         ("agent.learning_rate=-1", "learning_rate"),
         ("agent.activation=sigmoid", "activation"),
         ("success_threshold=1.5", "success_threshold"),
+        ("agent.learning_rate_schedule=cosine", "learning_rate_schedule"),
+        ("agent=ppo_jax agent.learning_rate_schedule=linear", "learning_rate_schedule"),
     ],
 )
 def test_bad_values_fail_before_training(override, match):
     with pytest.raises(ValueError, match=match):
-        OmegaConf.to_object(_compose([override]))
+        OmegaConf.to_object(_compose(override.split()))
+
+
+def test_linear_schedule_decays_sb3_learning_rate_to_zero():
+    from agents.factory import learning_rate
+
+    settings = OmegaConf.to_object(_compose(["agent.learning_rate=0.002", "agent.learning_rate_schedule=linear"]))
+    schedule = learning_rate(settings.agent)
+    # SB3 calls it with the remaining progress: 1 at the start, 0 at the end
+    assert schedule(1.0) == pytest.approx(0.002) and schedule(0.25) == pytest.approx(0.0005) and schedule(0.0) == 0.0
+    assert learning_rate(OmegaConf.to_object(_compose([])).agent) == 1e-3
 
 
 def test_unknown_keys_fail_in_composition():

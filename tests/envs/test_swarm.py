@@ -214,6 +214,30 @@ def test_unit_layouts_and_greedy_assignment():
     np.testing.assert_allclose(np.asarray(out), np.asarray(start) + 0.01, rtol=1e-6)
 
 
+def test_assignment_is_swap_optimal_and_keeps_synchronised_paths_apart():
+    rng = np.random.default_rng(3)
+    w, n = 64, 8
+    start = rng.uniform(-1.5, 1.5, (w, n, 3)).astype(np.float32)
+    slots = rng.uniform(-0.8, 0.8, (w, n, 3)).astype(np.float32)
+    out = np.asarray(assign_slots(jnp.asarray(start), jnp.asarray(slots)))
+    greedy = np.asarray(assign_slots(jnp.asarray(start), jnp.asarray(slots), sweeps=0))
+    sq = lambda a, b: np.sum((a - b) ** 2, -1)  # noqa: E731
+    for k in range(w):
+        # a permutation of the world's slots
+        assert sorted(map(tuple, out[k])) == sorted(map(tuple, slots[k]))
+        assert sq(start[k], out[k]).sum() <= sq(start[k], greedy[k]).sum() + 1e-5
+        for i in range(n):
+            for j in range(i + 1, n):
+                swapped = sq(start[k, i], out[k, j]) + sq(start[k, j], out[k, i])
+                assert swapped >= sq(start[k, i], out[k, i]) + sq(start[k, j], out[k, j]) - 1e-5
+                # flown in step (straight lines, arriving together), the pair stays at least
+                # 1/sqrt(2) of the smaller of its start and slot separations apart
+                t = np.linspace(0.0, 1.0, 101)[:, None]
+                gap = np.linalg.norm((1 - t) * (start[k, i] - start[k, j]) + t * (out[k, i] - out[k, j]), axis=-1)
+                bound = min(np.linalg.norm(start[k, i] - start[k, j]), np.linalg.norm(out[k, i] - out[k, j]))
+                assert gap.min() >= bound / np.sqrt(2) - 1e-5
+
+
 def test_contacts_match_sim_contacts():
     batch = BatchedSwarmEnv(3, 4, autoreset=False)
     batch.reset(seed=0)

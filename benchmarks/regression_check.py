@@ -107,7 +107,8 @@ def main() -> int:
     if args.record:
         RECORD.write_text(json.dumps({
             "ratios": ratios, "date": datetime.date.today().isoformat(),
-            "machine": platform.processor() or platform.machine(), "cpus": os.cpu_count(), "jax": jax.__version__, "backend": jax.default_backend(), "n_worlds": N_WORLDS,
+            "machine": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
+            "jax": jax.__version__, "backend": jax.default_backend(), "n_worlds": N_WORLDS,
         }, indent=2) + "\n")  # fmt: skip
         print(json.dumps({"bench": "regression_record", "ratios": ratios}))
         return 0

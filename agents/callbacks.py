@@ -1,4 +1,4 @@
-"""Training callbacks: periodic evaluation on held-out seeds with early stopping."""
+"""Training callbacks: periodic evaluation on held-out seeds, the best model kept, early stopping."""
 
 from __future__ import annotations
 
@@ -9,14 +9,24 @@ from typing import Any
 
 from stable_baselines3.common.callbacks import BaseCallback
 
+from agents.checkpoint import BEST_MODEL, best_vecnormalize_path
 from agents.evaluate import evaluate_policy, sb3_policy
 
 #: Evaluation envs are seeded far from the training seed so that no evaluation episode was trained on.
 EVAL_SEED_OFFSET = 1_000_003
 
 
+def _score(entry: dict[str, Any]) -> tuple[float, float]:
+    """Evaluations are ranked by success rate, ties by mean return."""
+    return entry["success_rate"], entry["mean_return"]
+
+
 class EvalSuccessCallback(BaseCallback):
     """Every `eval_every` env steps, evaluate the deterministic policy and stop at `success_threshold`.
+
+    The model (and its observation statistics) of the best evaluation so far is saved as
+    `best_model.zip` (`best_vecnormalize.pkl`) next to the history file: late training can make a
+    policy worse, and the final `model.zip` is then not the one to keep.
 
     Args:
         env_id: env to evaluate on.
@@ -46,16 +56,27 @@ class EvalSuccessCallback(BaseCallback):
         self._last_eval = self.history[-1]["env_steps"] if self.history else 0
         self.reached = False
 
+    def run_evaluation(self, policy: Any) -> dict[str, Any]:  # noqa: ANN401
+        """Success rate, mean return and task metrics of `policy` on the held-out seed."""
+        return evaluate_policy(policy, self.env_id, self.n_episodes, self.eval_seed, self.env_kwargs)
+
     def evaluate(self) -> dict[str, Any]:
-        """Run one evaluation now and append it to the history."""
-        policy = sb3_policy(self.model, self.model.get_vec_normalize_env())
-        result = evaluate_policy(policy, self.env_id, self.n_episodes, self.eval_seed, self.env_kwargs)
+        """Run one evaluation now, append it to the history and keep the model if it is the best."""
+        normalizer = self.model.get_vec_normalize_env()
+        result = self.run_evaluation(sb3_policy(self.model, normalizer))
         entry = result | {"env_steps": int(self.model.num_timesteps),
                           "wall_s": self._wall_offset + time.perf_counter() - self._t0}  # fmt: skip
+        best = max((_score(e) for e in self.history), default=None)
         self.history.append(entry)
         self.history_path.write_text(json.dumps(self.history, indent=1))
-        self.logger.record("eval/success_rate", entry["success_rate"])
-        self.logger.record("eval/mean_return", entry["mean_return"])
+        if best is None or _score(entry) > best:
+            run_dir = self.history_path.parent
+            self.model.save(run_dir / BEST_MODEL)
+            if normalizer is not None:
+                normalizer.save(str(best_vecnormalize_path(run_dir / BEST_MODEL)))
+        for key in ("success_rate", "mean_return", "collisions_per_episode"):
+            if key in entry:
+                self.logger.record(f"eval/{key}", entry[key])
         self.reached = entry["success_rate"] >= self.success_threshold
         return entry
 

@@ -2,6 +2,7 @@
 
 RUN/config.yaml                   resolved configuration
 RUN/model.zip, vecnormalize.pkl   final model and observation statistics
+RUN/best_model.zip, best_vecnormalize.pkl   the model of the best evaluation (SB3 agents)
 RUN/checkpoints/model_<N>_steps.zip, model_vecnormalize_<N>_steps.pkl
 RUN/evaluations.json, summary.json, learning_curve.png, tb/, eval.rrd
 """
@@ -16,6 +17,7 @@ from typing import Any
 import yaml
 
 CHECKPOINT_PREFIX = "model"
+BEST_MODEL = "best_model.zip"
 _STEPS = re.compile(rf"{CHECKPOINT_PREFIX}_(\d+)_steps\.zip$")
 
 
@@ -35,8 +37,15 @@ def latest_checkpoint(run_dir: Path) -> Path | None:
     return ckpts[-1][1] if ckpts else None
 
 
+def best_vecnormalize_path(model_path: Path) -> Path:
+    """Normaliser statistics of the best evaluated model, next to it."""
+    return model_path.with_name("best_vecnormalize.pkl")
+
+
 def vecnormalize_path(model_path: Path) -> Path:
     """Normaliser statistics saved next to a model or checkpoint."""
+    if model_path.name == BEST_MODEL:
+        return best_vecnormalize_path(model_path)
     m = _STEPS.search(model_path.name)
     if m:
         return model_path.with_name(f"{CHECKPOINT_PREFIX}_vecnormalize_{m.group(1)}_steps.pkl")

@@ -18,8 +18,8 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
-from stable_baselines3.common.callbacks import BaseCallback
 
+from agents.callbacks import EvalSuccessCallback
 from agents.vec_env import BatchedVecEnv
 from crazyflow_envs.swarm import BatchedSwarmEnv
 
@@ -146,67 +146,31 @@ def evaluate_swarm(
     }
 
 
-class SwarmEvalCallback(BaseCallback):
-    """Every `eval_every` env steps (entries x steps), evaluate the deterministic policy; stop at the threshold.
+class SwarmEvalCallback(EvalSuccessCallback):
+    """`agents.callbacks.EvalSuccessCallback` evaluating with `evaluate_swarm` (`env_id` is unused)."""
 
-    Mirrors `agents.callbacks.EvalSuccessCallback` (same history file format and logger keys) on
-    `evaluate_swarm`; constructor arguments as there, with `env_id` unused.
-    """
-
-    def __init__(
-        self, env_id: str, env_kwargs: dict[str, Any], eval_every: int, n_episodes: int, seed: int,
-        success_threshold: float, history_path: Any, history: list[dict[str, Any]] | None = None,  # noqa: ANN401
-    ) -> None:  # fmt: skip
-        from agents.callbacks import EVAL_SEED_OFFSET
-
-        super().__init__()
-        self.env_kwargs, self.eval_every, self.n_episodes = env_kwargs, eval_every, n_episodes
-        self.eval_seed, self.success_threshold = seed + EVAL_SEED_OFFSET, success_threshold
-        self.history_path, self.history = history_path, list(history or [])
-        self._last_eval = self.history[-1]["env_steps"] if self.history else 0
-        self._t0 = None
-
-    def evaluate(self) -> dict[str, Any]:
-        """Run one evaluation now and append it to the history."""
-        import json
-        import time
-
-        from agents.evaluate import sb3_policy
-
-        self._t0 = self._t0 or time.perf_counter()
-        policy = sb3_policy(self.model, self.model.get_vec_normalize_env())
-        result = evaluate_swarm(policy, self.n_episodes, self.eval_seed, self.env_kwargs)
-        entry = result | {"env_steps": int(self.model.num_timesteps), "wall_s": time.perf_counter() - self._t0}
-        self.history.append(entry)
-        self.history_path.write_text(json.dumps(self.history, indent=1))
-        self.logger.record("eval/success_rate", entry["success_rate"])
-        self.logger.record("eval/collisions_per_episode", entry["collisions_per_episode"])
-        return entry
-
-    def _on_training_start(self) -> None:
-        import time
-
-        self._t0 = time.perf_counter()
-
-    def _on_step(self) -> bool:
-        if self.model.num_timesteps - self._last_eval < self.eval_every:
-            return True
-        self._last_eval = self.model.num_timesteps
-        return self.evaluate()["success_rate"] < self.success_threshold
+    def run_evaluation(self, policy: Callable[[np.ndarray], np.ndarray]) -> dict[str, Any]:
+        """Formation success, collisions and mean return of `policy` on the held-out seed."""
+        return evaluate_swarm(policy, self.n_episodes, self.eval_seed, self.env_kwargs)
 
 
 def main(argv: list[str]) -> int:
-    """CLI: `python -m agents.swarm_vec_env run_dir=PATH [episodes=N] [seed=S]`: trained vs zero-action, as JSON."""
+    """CLI: `python -m agents.swarm_vec_env run_dir=PATH [checkpoint=FILE] [episodes=N] [seed=S]`.
+
+    Prints the trained policy's and the zero-action baseline's evaluation as JSON lines; the policy
+    is the run's final model, or `checkpoint` (a file such as RUN/best_model.zip).
+    """
     import json
     import sys
 
     from agents.checkpoint import load_run_policy
 
     args = dict(a.split("=", 1) for a in argv if "=" in a)
-    if "run_dir" not in args or set(args) - {"run_dir", "episodes", "seed"}:
-        print("usage: python -m agents.swarm_vec_env run_dir=PATH [episodes=N] [seed=S]", file=sys.stderr)
+    if "run_dir" not in args or set(args) - {"run_dir", "checkpoint", "episodes", "seed"}:
+        print("usage: python -m agents.swarm_vec_env run_dir=PATH [checkpoint=FILE] [episodes=N] [seed=S]",
+              file=sys.stderr)  # fmt: skip
         return 2
-    policy, settings = load_run_policy(args["run_dir"])
+    policy, settings = load_run_policy(args["run_dir"], args.get("checkpoint"))
     kwargs, n, seed = settings["env"].get("kwargs") or {}, int(args.get("episodes", 100)), int(args.get("seed", 2**20))
     for name, pol in (("trained", policy), ("zero_action", lambda o: np.zeros((len(o), 4), np.float32))):
         print(json.dumps({"policy": name, "seed": seed} | evaluate_swarm(pol, n, seed, kwargs)), flush=True)

@@ -1,6 +1,6 @@
 """GPU grid of the simulator and env benchmarks (the peer's `crazyflow_gpu_bench.py` grid, ours).
 
-    python benchmarks/gpu_bench.py [deadline_s] [--quick]   # JSON lines; --quick: 1,048,576 worlds only
+python benchmarks/gpu_bench.py [deadline_s] [--quick]   # JSON lines; --quick: 1,048,576 worlds only
 """
 
 from __future__ import annotations

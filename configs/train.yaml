@@ -5,8 +5,8 @@ defaults:
   - train_schema
   - env: reach_pos
   - agent: ppo
-  - optional recipe: ${env}_${agent}   # tuned per task and algorithm, configs/recipe/
   - _self_
+  - optional recipe: ${env}_${agent}   # tuned per task and algorithm (configs/recipe/); wins over the values below
 
 seed: 0
 eval_every: 100000

@@ -104,7 +104,8 @@ def test_tiny_training_run_end_to_end_then_resume(tmp_path):
     summary = json.loads((run1 / "summary.json").read_text())
     assert {"success_rate", "mean_return", "env_steps", "wall_s", "seed", "env", "agent"} <= set(summary)
     assert summary["env_steps"] >= 512 and summary["env"] == "DroneReachPos-v0"
-    for name in ("model.zip", "vecnormalize.pkl", "config.yaml", "learning_curve.png", "evaluations.json"):
+    for name in ("model.zip", "vecnormalize.pkl", "config.yaml", "learning_curve.png", "evaluations.json",
+                 "best_model.zip", "best_vecnormalize.pkl"):  # fmt: skip
         assert (run1 / name).exists(), name
     assert list((run1 / "tb").rglob("events.out.tfevents*"))
     assert list((run1 / "checkpoints").glob("model_*_steps.zip"))
@@ -126,6 +127,14 @@ def test_tiny_training_run_end_to_end_then_resume(tmp_path):
     obs = np.random.default_rng(0).normal(size=(5, 16)).astype(np.float32)
     np.testing.assert_array_equal(policy_a(obs), policy_b(obs))
     assert settings["agent"]["name"] == "ppo"
+
+    # The best evaluated model loads with its own observation statistics.
+    from agents.checkpoint import resolve_checkpoint, vecnormalize_path
+
+    best, folder = resolve_checkpoint(str(run1 / "best_model.zip"))
+    assert folder == run1 and vecnormalize_path(best) == run1 / "best_vecnormalize.pkl"
+    best_policy, _ = load_run_policy(str(run1), str(best))
+    assert np.all(np.isfinite(best_policy(obs)))
 
     # The evaluation CLI reports success rate and mean return.
     proc = subprocess.run([sys.executable, "-m", "agents.evaluate", f"run_dir={run2}", "episodes=4"],

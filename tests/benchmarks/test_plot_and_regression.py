@@ -11,7 +11,8 @@ from benchmarks import plot, regression_check
 
 def _rec(side: str, n: int, rate: float, **kw) -> str:
     base = {"bench": "sim_step", "dynamics": "first_principles", "control": "attitude", "integrator": "euler",
-            "n_worlds": n, "n_drones": 1, "n_steps_per_call": 10, "drone_steps_per_s_median": rate, "side": side}  # fmt: skip
+            "n_worlds": n, "n_drones": 1, "n_steps_per_call": 10, "side": side,
+            "drone_steps_per_s_median": rate}  # fmt: skip
     return json.dumps(base | kw)
 
 

@@ -26,7 +26,7 @@ def run_once(agent: str, seed: int, overrides: list[str], out_dir: Path) -> dict
     run_dir = out_dir / f"{agent}-seed{seed}"
     cmd = [sys.executable, str(ROOT / "train.py"), f"agent={agent}", f"seed={seed}", "record=false",
            f"hydra.run.dir={run_dir}", *overrides]  # fmt: skip
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p))
     env.pop("JAX_COMPILATION_CACHE_DIR", None)
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT)

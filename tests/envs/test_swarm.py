@@ -280,7 +280,8 @@ def test_neighbours_nearest_first_padded_and_only_live():
 
 
 def test_reward_terms_on_hand_built_states():
-    batch = BatchedSwarmEnv(1, 3, autoreset=False, start_speed=(0.0, 0.0))
+    # max_slot_error: drone 2 is moved 4 m off, which must not count as lost here
+    batch = BatchedSwarmEnv(1, 3, autoreset=False, start_speed=(0.0, 0.0), max_slot_error=10.0)
     batch.reset(seed=0)
     slots = np.asarray(batch.state.slots[0])
     # drone 0 in its slot, drone 1 0.2 m from drone 0 (near miss, no contact), drone 2 far from both

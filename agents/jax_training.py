@@ -23,7 +23,8 @@ import crazyflow_envs  # noqa: F401  (registers the env ids)
 from agents.apg import APGConfig, make_apg
 from agents.checkpoint import CHECKPOINT_PREFIX
 from agents.config import TrainSettings
-from agents.jax_policy import make_numpy_policy, save_policy
+from agents.device_eval import make_device_evaluator
+from agents.jax_policy import save_policy
 from agents.plots import plot_learning_curve
 from agents.ppo_jax import PPOConfig, make_ppo
 
@@ -66,38 +67,36 @@ def make_learner(settings: TrainSettings) -> tuple[Any, Any]:  # noqa: ANN401
 class _Run:
     """Evaluation history, checkpoints and the early-stop decision of one training run."""
 
-    def __init__(self, settings: TrainSettings, run_dir: Path, learner: Any, obs_dim: int) -> None:  # noqa: ANN401
+    def __init__(self, settings: TrainSettings, run_dir: Path, learner: Any, obs_dim: int, state: Any) -> None:  # noqa: ANN401
         self.settings, self.run_dir, self.learner = settings, run_dir, learner
         self.spec = learner.spec(obs_dim)
         self.history: list[dict[str, Any]] = []
         self.t0 = time.perf_counter()
         self.eval_s = 0.0  # time spent evaluating, waiting for the warm-up included
-        # Compile the evaluation env in the background while the learner compiles: XLA releases
-        # the GIL, so on a multi-core machine the first evaluation no longer waits for it.
-        self._warmup = threading.Thread(target=self._warm_up_evaluation, daemon=True)
+        self._evaluator: Any = None
+        self._warmup_error: Exception | None = None
+        # Build and compile the on-device evaluation in the background while the learner compiles:
+        # XLA releases the GIL, so on a multi-core machine the first evaluation no longer waits.
+        self._warmup = threading.Thread(target=self._warm_up_evaluation, args=(state,), daemon=True)
         self._warmup.start()
 
-    def _warm_up_evaluation(self) -> None:
-        from agents.evaluate import evaluate_policy
-
+    def _warm_up_evaluation(self, state: Any) -> None:  # noqa: ANN401
         s = self.settings
         try:
-            zero = lambda obs: np.zeros((len(obs), 4), np.float32)
-            evaluate_policy(zero, s.env.id, s.eval_episodes, s.seed + EVAL_SEED_OFFSET, s.env.kwargs, max_steps=1)
-        except Exception:  # the real evaluation raises the same error where it can be reported
-            pass
-
-    def policy(self, state: Any) -> Any:  # noqa: ANN401
-        """Deterministic NumPy policy of the learner state."""
-        return make_numpy_policy(self.spec, *self.learner.actor_params(state))
+            self._evaluator = make_device_evaluator(
+                self.spec, s.env.id, s.eval_episodes, s.seed + EVAL_SEED_OFFSET, s.env.kwargs
+            )
+            self._evaluator(*self.learner.actor_params(state))
+        except Exception as e:  # re-raised by the first evaluation, where it can be reported
+            self._warmup_error = e
 
     def evaluate(self, state: Any, env_steps: int) -> dict[str, Any]:  # noqa: ANN401
-        """Evaluate on the held-out seed, append to evaluations.json."""
-        from agents.evaluate import evaluate_policy
-
-        s, t0 = self.settings, time.perf_counter()
+        """Evaluate on the held-out seed (on the env's device), append to evaluations.json."""
+        t0 = time.perf_counter()
         self._warmup.join()
-        result = evaluate_policy(self.policy(state), s.env.id, s.eval_episodes, s.seed + EVAL_SEED_OFFSET, s.env.kwargs)
+        if self._warmup_error is not None:
+            raise self._warmup_error
+        result = self._evaluator(*self.learner.actor_params(state))
         entry = result | {"env_steps": int(env_steps), "wall_s": time.perf_counter() - self.t0}
         self.history.append(entry)
         self.eval_s += time.perf_counter() - t0
@@ -115,8 +114,9 @@ def train_jax(settings: TrainSettings, run_dir: Path) -> dict[str, Any]:
         raise ValueError(f"resume is not supported for agent={settings.agent.name}; start a new run")
     run_dir = Path(run_dir)
     learner, env = make_learner(settings)
-    run = _Run(settings, run_dir, learner, int(sum(s.shape[0] for s in env.single_observation_space.spaces.values())))
     state = jax.jit(learner.init)(jax.random.key(settings.seed), env.state)
+    obs_dim = int(sum(s.shape[0] for s in env.single_observation_space.spaces.values()))
+    run = _Run(settings, run_dir, learner, obs_dim, state)
     iteration = jax.jit(learner.iteration)
     default_sim = env.sim.default_data
     per_iter, total = learner.steps_per_iteration, settings.agent.total_timesteps

@@ -5,6 +5,8 @@
 is replaced by the lines from that heading (exclusive) to the next heading of the same or a higher
 level, so a page can show one table of a file that grows in other sections. A missing file or
 heading is a warning, so `mkdocs build --strict` fails instead of showing an empty section.
+Links into `docs/` (written relative to the repository root, as GitHub shows the file) are made
+relative to the docs folder, where the page lives.
 """
 
 from __future__ import annotations
@@ -50,6 +52,6 @@ def on_page_markdown(markdown: str, page: Any, config: Any, files: Any) -> str: 
         if section is None:
             log.warning(f"{page.file.src_path}: include-section: no heading {heading!r} in {match.group(1)}")
             return ""
-        return section
+        return section.replace("](docs/", "](")
 
     return DIRECTIVE.sub(replace, markdown)

@@ -234,3 +234,24 @@ def test_train_py_writes_the_sb3_run_layout(tmp_path, agent, extra):
                           capture_output=True, text=True, cwd=ROOT, timeout=600, env=env)  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert json.loads(proc.stdout.strip().splitlines()[-1])["episodes"] == 4
+
+
+def test_device_evaluation_matches_the_host_evaluation():
+    from agents.device_eval import make_device_evaluator
+    from agents.evaluate import evaluate_policy
+    from agents.jax_policy import make_numpy_policy
+
+    ppo, env, init, iteration = _ppo()
+    state = init(jax.random.key(0), env.state)
+    for _ in range(3):  # a policy that is neither zero nor trained
+        state, _ = iteration(state, env.sim.default_data)
+    spec = ppo.spec(int(sum(s.shape[0] for s in env.single_observation_space.spaces.values())))
+    params = ppo.actor_params(state)
+    on_device = make_device_evaluator(spec, "DroneReachPos-v0", 32, seed=5)
+    on_host = evaluate_policy(make_numpy_policy(spec, *params), "DroneReachPos-v0", 32, seed=5)
+    result = on_device(*params)
+    assert result["episodes"] == on_host["episodes"] == 32
+    assert result["success_rate"] == on_host["success_rate"]
+    assert result["mean_length"] == pytest.approx(on_host["mean_length"])
+    assert result["mean_return"] == pytest.approx(on_host["mean_return"], rel=1e-4)
+    assert on_device(*params) == result  # every call replays the same episodes

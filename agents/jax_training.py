@@ -16,7 +16,6 @@ from typing import Any
 
 import gymnasium
 import jax
-import numpy as np
 from tqdm.auto import tqdm
 
 import crazyflow_envs  # noqa: F401  (registers the env ids)

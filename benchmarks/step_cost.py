@@ -31,9 +31,12 @@ _KERNEL = re.compile(r"=\s*\S+\s+(fusion|custom-call|cublas|triton|copy|dynamic-
 
 
 def _while_body_kernels(hlo: str) -> int:
-    """Kernel-launching instructions in the largest while-loop body of an optimised HLO module."""
-    bodies = re.findall(r"\n(%?[\w.\-]*body[\w.\-]*) [^\n]*\{\n(.*?)\n\}", hlo, flags=re.S)
-    counts = [len(_KERNEL.findall(text)) for _, text in bodies]
+    """Kernel-launching instructions in the body of the (largest) while loop of an optimised HLO module."""
+    counts = []
+    for body in set(re.findall(r"body=(%?[\w.\-]+)", hlo)):
+        m = re.search(re.escape(body) + r" \(.*?\{\n(.*?)\n\}", hlo, flags=re.S)
+        if m:
+            counts.append(len(_KERNEL.findall(m.group(1))))
     return max(counts, default=len(_KERNEL.findall(hlo)))
 
 

@@ -3,6 +3,8 @@
 RUN/config.yaml                   resolved configuration
 RUN/model.zip, vecnormalize.pkl   final model and observation statistics
 RUN/best_model.zip, best_vecnormalize.pkl   the model of the best evaluation (SB3 agents)
+RUN/replay_buffer.pkl, checkpoints/model_replay_buffer_<N>_steps.pkl   SAC/TD3 replay buffers
+    (the final one, and the newest checkpoint's only: each holds up to buffer_size transitions)
 RUN/checkpoints/model_<N>_steps.zip, model_vecnormalize_<N>_steps.pkl
 RUN/evaluations.json, summary.json, learning_curve.png, tb/, eval.rrd
 """
@@ -50,6 +52,14 @@ def vecnormalize_path(model_path: Path) -> Path:
     if m:
         return model_path.with_name(f"{CHECKPOINT_PREFIX}_vecnormalize_{m.group(1)}_steps.pkl")
     return model_path.with_name("vecnormalize.pkl")
+
+
+def replay_buffer_path(model_path: Path) -> Path:
+    """Replay buffer saved with a model or checkpoint (off-policy agents)."""
+    m = _STEPS.search(model_path.name)
+    if m:
+        return model_path.with_name(f"{CHECKPOINT_PREFIX}_replay_buffer_{m.group(1)}_steps.pkl")
+    return model_path.with_name("replay_buffer.pkl")
 
 
 def resolve_checkpoint(path: str) -> tuple[Path, Path]:

@@ -9,12 +9,13 @@ from typing import Any
 
 import torch
 from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
 from agents.callbacks import EvalSuccessCallback
-from agents.checkpoint import CHECKPOINT_PREFIX, resolve_checkpoint, vecnormalize_path
+from agents.checkpoint import CHECKPOINT_PREFIX, replay_buffer_path, resolve_checkpoint, vecnormalize_path
 from agents.config import TrainSettings
-from agents.factory import check_algorithm_kwargs, load_algorithm, make_algorithm
+from agents.factory import ALGORITHMS, check_algorithm_kwargs, load_algorithm, make_algorithm
 from agents.plots import plot_learning_curve
 from agents.swarm_vec_env import SWARM_ENV_NAME, SwarmEvalCallback, make_swarm_sb3_vec_env
 from agents.vec_env import make_sb3_vec_env
@@ -40,6 +41,33 @@ def _make_env(settings: TrainSettings, resume_stats: Path | None) -> VecNormaliz
     return VecNormalize(venv, norm_obs=env_cfg.norm_obs, norm_reward=env_cfg.norm_reward, gamma=gamma)
 
 
+class _Checkpoints(CheckpointCallback):
+    """SB3's checkpoints; of the replay buffers (off-policy agents) only the newest is kept."""
+
+    def _on_step(self) -> bool:
+        saved = self.n_calls % self.save_freq == 0
+        result = super()._on_step()
+        if saved and self.save_replay_buffer:
+            newest = Path(self._checkpoint_path("replay_buffer_", extension="pkl"))
+            for old in Path(self.save_path).glob(f"{CHECKPOINT_PREFIX}_replay_buffer_*_steps.pkl"):
+                if old != newest:
+                    old.unlink()
+        return result
+
+
+def _restore_replay_buffer(model: Any, checkpoint: Path) -> int:  # noqa: ANN401
+    """Load the replay buffer saved with `checkpoint` into an off-policy `model`; its size (0 if none)."""
+    path = replay_buffer_path(checkpoint)
+    if not path.exists():
+        print(f"warning: no replay buffer {path.name} next to {checkpoint}; the buffer starts empty", flush=True)
+        return 0
+    try:
+        model.load_replay_buffer(str(path))
+    except Exception as e:  # a truncated pickle raises any of several errors
+        raise ValueError(f"replay buffer {str(path)!r} could not be loaded ({type(e).__name__}: {e})") from None
+    return int(model.replay_buffer.size() * model.replay_buffer.n_envs)  # size() counts steps of all envs
+
+
 def _previous_history(run_dir: Path) -> list[dict[str, Any]]:
     path = run_dir / "evaluations.json"
     return json.loads(path.read_text()) if path.exists() else []
@@ -56,10 +84,13 @@ def train_sb3(settings: TrainSettings, run_dir: Path) -> dict[str, Any]:
         resume_ckpt, resume_dir = resolve_checkpoint(settings.resume)
         history = [h for h in _previous_history(resume_dir)]
     env = _make_env(settings, vecnormalize_path(resume_ckpt) if resume_ckpt else None)
+    off_policy = issubclass(ALGORITHMS[settings.agent.name], OffPolicyAlgorithm)
+    restored = None
     if resume_ckpt is not None:
         model = load_algorithm(settings.agent.name, str(resume_ckpt), env=env)
         model.tensorboard_log = str(run_dir / "tb")
         history = [h for h in history if h["env_steps"] <= model.num_timesteps]
+        restored = _restore_replay_buffer(model, resume_ckpt) if off_policy else None
     else:
         model = make_algorithm(settings.agent, env, settings.seed, tensorboard_log=str(run_dir / "tb"))
 
@@ -68,11 +99,12 @@ def train_sb3(settings: TrainSettings, run_dir: Path) -> dict[str, Any]:
         settings.env.id, settings.env.kwargs, settings.eval_every, settings.eval_episodes, settings.seed,
         settings.success_threshold, run_dir / "evaluations.json", history,
     )  # fmt: skip
-    checkpoints = CheckpointCallback(
+    checkpoints = _Checkpoints(
         save_freq=max(1, settings.checkpoint_every // env.num_envs),  # env steps per call of the VecEnv
         save_path=str(run_dir / "checkpoints"),
         name_prefix=CHECKPOINT_PREFIX,
         save_vecnormalize=True,
+        save_replay_buffer=off_policy,
     )
     remaining = settings.agent.total_timesteps - model.num_timesteps
     if remaining > 0:
@@ -86,6 +118,8 @@ def train_sb3(settings: TrainSettings, run_dir: Path) -> dict[str, Any]:
     if not evaluator.history or evaluator.history[-1]["env_steps"] != model.num_timesteps:
         evaluator.evaluate()
     model.save(run_dir / "model.zip")
+    if off_policy:
+        model.save_replay_buffer(str(replay_buffer_path(run_dir / "model.zip")))
     if isinstance(env, VecNormalize):
         env.save(str(run_dir / "vecnormalize.pkl"))
     env.close()
@@ -101,6 +135,7 @@ def train_sb3(settings: TrainSettings, run_dir: Path) -> dict[str, Any]:
         "agent": settings.agent.name,
         "reached_threshold": final["success_rate"] >= settings.success_threshold,
         "resumed_from": str(resume_ckpt) if resume_ckpt else None,
+        "replay_buffer_restored": restored,  # transitions loaded on resume (off-policy agents)
     }
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
     plot_learning_curve(evaluator.history, run_dir / "learning_curve.png", f"{settings.env.id} / {settings.agent.name}")

@@ -88,10 +88,13 @@ def test_unknown_algorithm_kwarg_fails_before_env():
         check_algorithm_kwargs(settings.agent)
 
 
-def _train(tmp_path, *overrides):
+TINY_PPO = ("agent.kwargs.n_steps=16", "agent.kwargs.batch_size=128", "agent.kwargs.n_epochs=1")
+
+
+def _train(tmp_path, *overrides, agent=TINY_PPO):
     cmd = [sys.executable, str(ROOT / "train.py"), f"hydra.run.dir={tmp_path}", "record=false",
-           "env.num_envs=16", "agent.kwargs.n_steps=16", "agent.kwargs.batch_size=128", "agent.kwargs.n_epochs=1",
-           "eval_episodes=8", "eval_every=256", "checkpoint_every=256", *overrides]  # fmt: skip
+           "env.num_envs=16", *agent, "eval_episodes=8", "eval_every=256", "checkpoint_every=256",
+           *overrides]  # fmt: skip
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     return subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600, cwd=ROOT)
 
@@ -142,6 +145,21 @@ def test_tiny_training_run_end_to_end_then_resume(tmp_path):
     assert proc.returncode == 0, proc.stderr[-2000:]
     result = json.loads(proc.stdout.strip().splitlines()[-1])
     assert 0.0 <= result["success_rate"] <= 1.0 and result["episodes"] == 4
+
+
+@pytest.mark.integration
+def test_off_policy_resume_restores_the_replay_buffer(tmp_path):
+    run1, run2 = tmp_path / "run1", tmp_path / "run2"
+    sac = ("agent=sac", "agent.net_arch=[16,16]", "agent.kwargs.learning_starts=64", "agent.kwargs.batch_size=32",
+           "agent.kwargs.gradient_steps=1", "agent.kwargs.buffer_size=4096")  # fmt: skip
+    proc = _train(run1, "agent.total_timesteps=768", agent=sac)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    buffers = sorted((run1 / "checkpoints").glob("model_replay_buffer_*_steps.pkl"))
+    assert len(buffers) == 1  # only the newest checkpoint's buffer is kept
+    assert (run1 / "replay_buffer.pkl").exists()
+    proc = _train(run2, "agent.total_timesteps=1024", f"resume={run1}", agent=sac)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert json.loads((run2 / "summary.json").read_text())["replay_buffer_restored"] == 768
 
 
 @pytest.mark.parametrize(

@@ -3,12 +3,15 @@
 A checkpoint is a zip archive (named like the SB3 ones, `model.zip` or
 `checkpoints/model_<N>_steps.zip`, so `agents.checkpoint` finds it) holding `meta.json` (the
 `PolicySpec`) and `policy.msgpack` (Flax-serialised actor parameters and observation statistics).
-`load_jax_policy` turns it back into a deterministic policy on flat NumPy observations.
+`load_jax_policy` turns it back into a deterministic policy on flat NumPy observations. Training
+checkpoints also hold `learner.npz`, every leaf of the learner state (networks, optimiser, running
+statistics, the envs' state and keys), from which `train.py resume=...` continues exactly.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import io
 import json
 import zipfile
 from collections.abc import Callable, Sequence
@@ -120,8 +123,9 @@ def deterministic_action(spec: PolicySpec, actor_params: Any, stats: RunningStat
 
 
 def save_policy(
-    path: Path, spec: PolicySpec, actor_params: Any, stats: RunningStats, extra: dict | None = None
-) -> None:
+    path: Path, spec: PolicySpec, actor_params: Any, stats: RunningStats, extra: dict | None = None,
+    learner_state: Any = None,
+) -> None:  # fmt: skip
     """Write a checkpoint zip (see the module docstring); `extra` goes into meta.json."""
     meta = dataclasses.asdict(spec) | {"format": CHECKPOINT_FORMAT} | (extra or {})
     state = {"actor": jax.device_get(actor_params), "obs_stats": jax.device_get(dataclasses.asdict(stats))}
@@ -130,7 +134,55 @@ def save_policy(
     with zipfile.ZipFile(tmp, "w") as zf:
         zf.writestr("meta.json", json.dumps(meta, indent=1))
         zf.writestr("policy.msgpack", flax.serialization.msgpack_serialize(state))
+        if learner_state is not None:
+            zf.writestr("learner.npz", _leaves_to_npz(learner_state))
     tmp.replace(path)
+
+
+def _is_key(x: Any) -> bool:  # noqa: ANN401
+    return jnp.issubdtype(x.dtype, jax.dtypes.prng_key)
+
+
+def _leaves_to_npz(tree: Any) -> bytes:  # noqa: ANN401
+    """Every leaf of `tree` as NumPy (typed PRNG keys as their raw key data), in leaf order."""
+    leaves = [jax.random.key_data(x) if _is_key(x) else x for x in jax.tree.leaves(tree)]
+    buf = io.BytesIO()
+    np.savez(buf, *[np.asarray(jax.device_get(x)) for x in leaves])
+    return buf.getvalue()
+
+
+def load_learner_state(path: str | Path, like: Any) -> Any:  # noqa: ANN401
+    """The learner state saved in a training checkpoint, shaped and placed like `like` (a fresh state).
+
+    Raises ValueError if the checkpoint holds no learner state (a policy-only file) or one of
+    another configuration (other networks, batch size or env).
+    """
+    try:
+        with zipfile.ZipFile(path) as zf:
+            if "learner.npz" not in zf.namelist():
+                raise ValueError(f"checkpoint {str(path)!r} holds a policy only, no learner state to resume from")
+            with np.load(io.BytesIO(zf.read("learner.npz"))) as npz:
+                saved = [npz[f"arr_{i}"] for i in range(len(npz.files))]
+    except ValueError:
+        raise
+    except Exception as e:  # a truncated or foreign file raises any of several errors
+        raise ValueError(f"checkpoint {str(path)!r} could not be loaded ({type(e).__name__}: {e})") from None
+    leaves, treedef = jax.tree.flatten(like)
+    if len(saved) != len(leaves):
+        raise ValueError(
+            f"checkpoint {str(path)!r} is of another configuration ({len(saved)} arrays, expected {len(leaves)})"
+        )
+    out = []
+    for i, (old, new) in enumerate(zip(saved, leaves, strict=True)):
+        raw = jax.random.key_data(new) if _is_key(new) else new
+        if old.shape != raw.shape or old.dtype != raw.dtype:
+            raise ValueError(
+                f"checkpoint {str(path)!r} is of another configuration (array {i}: {old.dtype}{list(old.shape)}, "
+                f"expected {raw.dtype}{list(raw.shape)})"
+            )
+        arr = jax.device_put(old, raw.sharding)
+        out.append(jax.random.wrap_key_data(arr, impl=jax.random.key_impl(new)) if _is_key(new) else arr)
+    return jax.tree.unflatten(treedef, out)
 
 
 def read_policy(path: str | Path) -> tuple[PolicySpec, Any, RunningStats, dict[str, Any]]:

@@ -20,10 +20,10 @@ from tqdm.auto import tqdm
 
 import crazyflow_envs  # noqa: F401  (registers the env ids)
 from agents.apg import APGConfig, make_apg
-from agents.checkpoint import CHECKPOINT_PREFIX
+from agents.checkpoint import CHECKPOINT_PREFIX, resolve_checkpoint
 from agents.config import TrainSettings
 from agents.device_eval import make_device_evaluator
-from agents.jax_policy import save_policy
+from agents.jax_policy import load_learner_state, read_policy, save_policy
 from agents.plots import plot_learning_curve
 from agents.ppo_jax import PPOConfig, make_ppo
 
@@ -66,10 +66,14 @@ def make_learner(settings: TrainSettings) -> tuple[Any, Any]:  # noqa: ANN401
 class _Run:
     """Evaluation history, checkpoints and the early-stop decision of one training run."""
 
-    def __init__(self, settings: TrainSettings, run_dir: Path, learner: Any, obs_dim: int, state: Any) -> None:  # noqa: ANN401
+    def __init__(
+        self, settings: TrainSettings, run_dir: Path, learner: Any, obs_dim: int, state: Any,  # noqa: ANN401
+        history: list[dict[str, Any]],
+    ) -> None:  # fmt: skip
         self.settings, self.run_dir, self.learner = settings, run_dir, learner
         self.spec = learner.spec(obs_dim)
-        self.history: list[dict[str, Any]] = []
+        self.history = list(history)  # a resumed run continues its evaluation history
+        self._wall_offset = history[-1]["wall_s"] if history else 0.0
         self.t0 = time.perf_counter()
         self.eval_s = 0.0  # time spent evaluating, waiting for the warm-up included
         self._evaluator: Any = None
@@ -96,31 +100,39 @@ class _Run:
         if self._warmup_error is not None:
             raise self._warmup_error
         result = self._evaluator(*self.learner.actor_params(state))
-        entry = result | {"env_steps": int(env_steps), "wall_s": time.perf_counter() - self.t0}
+        entry = result | {"env_steps": int(env_steps), "wall_s": self._wall_offset + time.perf_counter() - self.t0}
         self.history.append(entry)
         self.eval_s += time.perf_counter() - t0
         (self.run_dir / "evaluations.json").write_text(json.dumps(self.history, indent=1))
         return entry
 
     def save(self, state: Any, path: Path, env_steps: int) -> None:  # noqa: ANN401
-        """Write a checkpoint of the deterministic policy."""
-        save_policy(path, self.spec, *self.learner.actor_params(state), extra={"env_steps": int(env_steps)})
+        """Write a checkpoint: the deterministic policy, and the learner state to resume from."""
+        save_policy(path, self.spec, *self.learner.actor_params(state), extra={"env_steps": int(env_steps)},
+                    learner_state=state)  # fmt: skip
 
 
 def train_jax(settings: TrainSettings, run_dir: Path) -> dict[str, Any]:
     """Train `agent=ppo_jax` or `agent=apg`, evaluating and checkpointing; returns the summary (also summary.json)."""
-    if settings.resume:
-        raise ValueError(f"resume is not supported for agent={settings.agent.name}; start a new run")
     run_dir = Path(run_dir)
+    resume_ckpt = resolve_checkpoint(settings.resume)[0] if settings.resume else None  # fail before any compile
     learner, env = make_learner(settings)
     state = jax.jit(learner.init)(jax.random.key(settings.seed), env.state)
+    steps, history = 0, []
+    if resume_ckpt is not None:
+        # The whole learner state, envs included: the run continues as if it had never stopped.
+        state = load_learner_state(resume_ckpt, like=state)
+        steps = int(read_policy(resume_ckpt)[3].get("env_steps", 0))
+        previous = resume_ckpt.parent.parent if resume_ckpt.parent.name == "checkpoints" else resume_ckpt.parent
+        path = previous / "evaluations.json"
+        history = [h for h in json.loads(path.read_text()) if h["env_steps"] <= steps] if path.exists() else []
     obs_dim = int(sum(s.shape[0] for s in env.single_observation_space.spaces.values()))
-    run = _Run(settings, run_dir, learner, obs_dim, state)
+    run = _Run(settings, run_dir, learner, obs_dim, state, history)
     iteration = jax.jit(learner.iteration)
     default_sim = env.sim.default_data
     per_iter, total = learner.steps_per_iteration, settings.agent.total_timesteps
-    steps, last_eval, last_ckpt, first_iter_s = 0, 0, 0, None
-    bar = tqdm(total=total, unit="step", unit_scale=True, desc=settings.agent.name, mininterval=1.0)
+    last_eval, last_ckpt, first_iter_s, start_steps = steps, steps, None, steps
+    bar = tqdm(total=total, initial=steps, unit="step", unit_scale=True, desc=settings.agent.name, mininterval=1.0)
     train_s = 0.0  # time in iterations after the first (which includes compiling)
     while steps < total:
         t_iter = time.perf_counter()
@@ -157,15 +169,15 @@ def train_jax(settings: TrainSettings, run_dir: Path) -> dict[str, Any]:
         "success_rate": final["success_rate"],
         "mean_return": final["mean_return"],
         "env_steps": int(steps),
-        "wall_s": wall,
+        "wall_s": (history[-1]["wall_s"] if history else 0.0) + wall,
         "seed": settings.seed,
         "env": settings.env.id,
         "agent": settings.agent.name,
         "reached_threshold": final["success_rate"] >= settings.success_threshold,
-        "resumed_from": None,
+        "resumed_from": str(resume_ckpt) if resume_ckpt else None,
         "first_iteration_s": first_iter_s,  # env setup + tracing + compiling + running the first iteration
         "eval_s": run.eval_s,
-        "train_steps_per_s": (steps - per_iter) / train_s if train_s > 0 else None,  # after the first iteration
+        "train_steps_per_s": (steps - start_steps - per_iter) / train_s if train_s > 0 else None,  # after the 1st
         "device": str(jax.devices()[0]),
     }
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))

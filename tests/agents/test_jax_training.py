@@ -199,7 +199,7 @@ def test_unknown_kwargs_and_bad_settings_fail_before_any_env():
         learner_config(TrainSettings(agent=AgentSettings(name="apg", kwargs={"horizonn": 3})))
     cfg = learner_config(TrainSettings(agent=AgentSettings(name="apg", learning_rate=0.02, kwargs={"horizon": 7})))
     assert cfg.horizon == 7 and cfg.learning_rate == 0.02
-    with pytest.raises(ValueError, match="resume"):
+    with pytest.raises(ValueError, match="does not exist"):
         train_jax(TrainSettings(agent=AgentSettings(name="ppo_jax"), resume="/some/run"), Path("/nonexistent"))
 
 
@@ -255,3 +255,31 @@ def test_device_evaluation_matches_the_host_evaluation():
     assert result["mean_length"] == pytest.approx(on_host["mean_length"])
     assert result["mean_return"] == pytest.approx(on_host["mean_return"], rel=1e-4)
     assert on_device(*params) == result  # every call replays the same episodes
+
+
+@pytest.mark.integration
+@pytest.mark.parametrize("agent, kwargs", [("ppo_jax", {"n_steps": 16, "n_epochs": 1}), ("apg", {"horizon": 8})])
+def test_resumed_run_continues_exactly_like_an_uninterrupted_one(tmp_path, agent, kwargs):
+    from agents.config import AgentSettings, EnvSettings, TrainSettings
+    from agents.jax_training import train_jax
+
+    def settings(total, resume=None):
+        return TrainSettings(
+            env=EnvSettings(num_envs=16), agent=AgentSettings(name=agent, total_timesteps=total, kwargs=kwargs),
+            eval_every=10**9, eval_episodes=8, checkpoint_every=1, record=False, resume=resume,
+        )  # fmt: skip
+
+    whole = train_jax(settings(3 * 16 * 16), tmp_path / "whole")
+    folder = tmp_path / "whole" / "checkpoints"
+    ckpts = sorted(folder.glob("model_*_steps.zip"), key=lambda p: int(p.stem.split("_")[1]))
+    first = ckpts[0]  # after one iteration
+    resumed = train_jax(settings(3 * 16 * 16, resume=str(first)), tmp_path / "resumed")
+    assert resumed["env_steps"] == whole["env_steps"] and resumed["resumed_from"] == str(first)
+    obs = np.random.default_rng(0).normal(size=(7, 16)).astype(np.float32)
+    a = load_jax_policy(tmp_path / "whole" / "model.zip")(obs)
+    b = load_jax_policy(tmp_path / "resumed" / "model.zip")(obs)
+    np.testing.assert_array_equal(a, b)
+    with pytest.raises(ValueError, match="another configuration"):
+        other = settings(3 * 16 * 16, resume=str(first))
+        other.env.num_envs = 8
+        train_jax(other, tmp_path / "other")

@@ -170,10 +170,18 @@ def main(argv: list[str]) -> int:
         print("usage: python -m agents.swarm_vec_env run_dir=PATH [checkpoint=FILE] [episodes=N] [seed=S]",
               file=sys.stderr)  # fmt: skip
         return 2
-    policy, settings = load_run_policy(args["run_dir"], args.get("checkpoint"))
-    kwargs, n, seed = settings["env"].get("kwargs") or {}, int(args.get("episodes", 100)), int(args.get("seed", 2**20))
-    for name, pol in (("trained", policy), ("zero_action", lambda o: np.zeros((len(o), 4), np.float32))):
-        print(json.dumps({"policy": name, "seed": seed} | evaluate_swarm(pol, n, seed, kwargs)), flush=True)
+    try:
+        policy, settings = load_run_policy(args["run_dir"], args.get("checkpoint"))
+        kwargs, n = settings["env"].get("kwargs") or {}, int(args.get("episodes", 100))
+        seed = int(args.get("seed", 2**20))
+        zero = lambda o: np.zeros((len(o), 4), np.float32)  # noqa: E731
+        policies = {"trained": policy, "zero_action": zero}
+        results = [(name, evaluate_swarm(pol, n, seed, kwargs)) for name, pol in policies.items()]
+    except ValueError as e:  # a bad path, checkpoint or number: one line, no traceback
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    for name, result in results:
+        print(json.dumps({"policy": name, "seed": seed} | result), flush=True)
     return 0
 
 

@@ -105,3 +105,14 @@ def test_ppo_trains_on_the_adapter():
     assert model.num_timesteps >= 96
     obs = venv.reset()
     assert np.all(np.isfinite(model.predict(obs, deterministic=True)[0]))
+
+
+@pytest.mark.parametrize("args", [["run_dir=/nonexistent"], ["run_dir=/nonexistent", "checkpoint=/no/such.zip"], []])
+def test_swarm_evaluation_cli_bad_input_is_one_line(args):
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-m", "agents.swarm_vec_env", *args], capture_output=True, text=True,
+                          timeout=300)  # fmt: skip
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert proc.stderr.strip().startswith(("error:", "usage:"))

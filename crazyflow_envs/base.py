@@ -13,7 +13,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
-from crazyflow_envs import core
+from crazyflow_envs import core, transfer
 from crazyflow_envs.actions import ACTION_SIZE, ActionScale
 from crazyflow_envs.tasks.task import Task, base_obs_space
 from sim import Control, Dynamics, Sim
@@ -126,6 +126,7 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
         self.single_action_space = spaces.Box(-1.0, 1.0, (ACTION_SIZE,), np.float32)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self._step_fn = core.compiled_step(self.cfg)
+        self._packed_step_fn = core.compiled_packed_step(self.cfg)
         self._reset_fn = core.compiled_reset(self.cfg)
         self._state: core.EnvState | None = None
         self._closed = False
@@ -214,11 +215,14 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
         self._check_open()
         if self._state is None:
             raise RuntimeError("call reset() before step()")
-        self._state, (obs, reward, terminated, truncated, info) = self._step_fn(
-            self._state, self.sim.default_data, self._check_actions(actions)
-        )
+        actions = self._check_actions(actions)
+        if self.jax_outputs:
+            self._state, out = self._step_fn(self._state, self.sim.default_data, actions)
+        else:  # NumPy outputs: one host copy per dtype, not one per array
+            self._state, buffers, layout = self._packed_step_fn(self._state, self.sim.default_data, actions)
+            out = transfer.unpack(layout, jax.device_get(buffers))
         self.sim.data = self._state.sim
-        return self._out(obs), self._out(reward), self._out(terminated), self._out(truncated), self._out(info)
+        return out
 
     def _check_actions(self, actions: Any) -> jax.Array:  # noqa: ANN401
         expected = (self.num_envs, ACTION_SIZE)
@@ -232,7 +236,10 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
                 raise ValueError(f"actions must be a numeric array of shape {expected}, got dtype {arr.dtype}")
         if tuple(arr.shape) != expected:
             raise ValueError(f"actions must have shape {expected}, got {tuple(arr.shape)}")
-        return self.sim._place(jnp.asarray(arr, self._state.prev_action.dtype))
+        if isinstance(arr, jax.Array):
+            return self.sim._place(arr.astype(self._state.prev_action.dtype))
+        # A NumPy cast, then one transfer: cheaper than building a JAX array first and moving it.
+        return self.sim._place(np.asarray(arr, self._state.prev_action.dtype))
 
     def _out(self, tree: Any) -> Any:  # noqa: ANN401
         return tree if self.jax_outputs else jax.device_get(tree)

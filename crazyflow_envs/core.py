@@ -15,6 +15,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+from crazyflow_envs import transfer
 from crazyflow_envs.actions import ACTION_SIZE, ActionScale, action_to_command, stage_command
 from crazyflow_envs.tasks.task import Ranges, Task, TaskState, base_obs_space, is_finite
 from sim import Control, Dynamics
@@ -152,6 +153,25 @@ def step(cfg: EnvConfig, state: EnvState, default_sim: SimData, action: jax.Arra
 def compiled_step(cfg: EnvConfig) -> Callable:
     """Jitted `step` for `cfg` (cached, so envs of one configuration share it)."""
     return jax.jit(functools.partial(step, cfg))
+
+
+@functools.cache
+def compiled_packed_step(cfg: EnvConfig) -> Callable:
+    """`(state, default_sim, action) -> (state, buffers, layout)`: `step` with its outputs packed for
+    one host copy per dtype (`crazyflow_envs.transfer`); `transfer.unpack(layout, ...)` restores them."""
+    layouts: dict[tuple, transfer.Layout] = {}  # filled while tracing, one entry per action shape
+
+    @jax.jit
+    def run(state: EnvState, default_sim: SimData, action: jax.Array) -> tuple[EnvState, tuple]:
+        state, out = step(cfg, state, default_sim, action)
+        layout = layouts[action.shape] = transfer.layout_of(out, action.shape[0])
+        return state, transfer.pack(layout, out)
+
+    def packed_step(state: EnvState, default_sim: SimData, action: jax.Array) -> tuple:
+        state, buffers = run(state, default_sim, action)
+        return state, buffers, layouts[action.shape]
+
+    return packed_step
 
 
 @functools.cache

@@ -157,8 +157,9 @@ def compiled_step(cfg: EnvConfig) -> Callable:
 
 @functools.cache
 def compiled_packed_step(cfg: EnvConfig) -> Callable:
-    """`(state, default_sim, action) -> (state, buffers, layout)`: `step` with its outputs packed for
-    one host copy per dtype (`crazyflow_envs.transfer`); `transfer.unpack(layout, ...)` restores them.
+    """`(state, default_sim, action) -> (state, buffers, layout)`: `step`, its outputs packed.
+
+    One host copy per dtype (`crazyflow_envs.transfer`); `transfer.unpack(layout, ...)` restores them.
     """
     layouts: dict[tuple, transfer.Layout] = {}  # filled while tracing, one entry per action shape
 

@@ -157,23 +157,8 @@ def compiled_step(cfg: EnvConfig) -> Callable:
 
 @functools.cache
 def compiled_packed_step(cfg: EnvConfig) -> Callable:
-    """`(state, default_sim, action) -> (state, buffers, layout)`: `step`, its outputs packed.
-
-    One host copy per dtype (`crazyflow_envs.transfer`); `transfer.unpack(layout, ...)` restores them.
-    """
-    layouts: dict[tuple, transfer.Layout] = {}  # filled while tracing, one entry per action shape
-
-    @jax.jit
-    def run(state: EnvState, default_sim: SimData, action: jax.Array) -> tuple[EnvState, tuple]:
-        state, out = step(cfg, state, default_sim, action)
-        layout = layouts[action.shape] = transfer.layout_of(out, action.shape[0])
-        return state, transfer.pack(layout, out)
-
-    def packed_step(state: EnvState, default_sim: SimData, action: jax.Array) -> tuple:
-        state, buffers = run(state, default_sim, action)
-        return state, buffers, layouts[action.shape]
-
-    return packed_step
+    """`step` for `cfg` with its outputs packed for one host copy per dtype (`transfer.packed_step`)."""
+    return transfer.packed_step(functools.partial(step, cfg))
 
 
 @functools.cache

@@ -10,6 +10,7 @@ cuts the NumPy buffers back into the original tree (as views, no further copies)
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from typing import Any
 
 import jax
@@ -64,3 +65,25 @@ def unpack(layout: Layout, buffers: tuple[np.ndarray, ...]) -> Any:  # noqa: ANN
     """The tree back from host copies of `pack`'s buffers; leaves are views into them."""
     leaves = [buffers[g][:, a:b].reshape((-1, *shape)) for g, a, b, shape in layout.slots]
     return jax.tree.unflatten(layout.treedef, leaves)
+
+
+def packed_step(step: Callable[[Any, Any, jax.Array], tuple[Any, Any]]) -> Callable:
+    """Jit `step(state, default_sim, action) -> (state, outputs)` with its outputs packed.
+
+    The result `(state, default_sim, action) -> (state, buffers, layout)` returns the buffers still
+    on the device; `unpack(layout, jax.device_get(buffers))` gives the outputs as NumPy. Every
+    output leaf must have the action's leading (world) dimension.
+    """
+    layouts: dict[tuple, Layout] = {}  # filled while tracing, one entry per action shape
+
+    @jax.jit
+    def run(state: Any, default_sim: Any, action: jax.Array) -> tuple[Any, tuple[jax.Array, ...]]:  # noqa: ANN401
+        state, out = step(state, default_sim, action)
+        layout = layouts[action.shape] = layout_of(out, action.shape[0])
+        return state, pack(layout, out)
+
+    def call(state: Any, default_sim: Any, action: jax.Array) -> tuple[Any, tuple[jax.Array, ...], Layout]:  # noqa: ANN401
+        state, buffers = run(state, default_sim, action)
+        return state, buffers, layouts[action.shape]
+
+    return call

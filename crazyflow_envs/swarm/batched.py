@@ -10,6 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 from gymnasium import spaces
 
+from crazyflow_envs import transfer
 from crazyflow_envs.actions import ACTION_SIZE, ActionScale
 from crazyflow_envs.swarm import core
 from crazyflow_envs.swarm.formation import shape_id
@@ -138,7 +139,7 @@ class BatchedSwarmEnv:
         self._shape_option, self._spacing = shape_id(formation), spacing_range(spacing)
         self.single_observation_space = obs_space(self.cfg)
         self.single_action_space = spaces.Box(-1.0, 1.0, (ACTION_SIZE,), np.float32)
-        self._step_fn = core.compiled_step(self.cfg)
+        self._step_fn = core.compiled_packed_step(self.cfg)
         self._reset_fn = core.compiled_reset(self.cfg)
         self._state: core.SwarmState | None = None
         self._seed = seed
@@ -188,9 +189,9 @@ class BatchedSwarmEnv:
         self._check_open()
         if self._state is None:
             raise RuntimeError("call reset() before step()")
-        self._state, out = self._step_fn(self._state, self.sim.default_data, self.check_actions(actions))
+        self._state, buffers, layout = self._step_fn(self._state, self.sim.default_data, self.check_actions(actions))
         self.sim.data = self._state.sim
-        return jax.device_get(out)
+        return transfer.unpack(layout, jax.device_get(buffers))  # one host copy per dtype
 
     def check_actions(self, actions: Any) -> jax.Array:  # noqa: ANN401
         """`actions` as a (num_worlds, n_drones, 4) JAX array; ValueError on a wrong shape or dtype."""
@@ -200,7 +201,9 @@ class BatchedSwarmEnv:
             raise ValueError(f"actions must be a numeric array of shape {expected}, got dtype {arr.dtype}")
         if tuple(arr.shape) != expected:
             raise ValueError(f"actions must have shape {expected}, got {tuple(arr.shape)}")
-        return self.sim._place(jnp.asarray(arr, self._state.prev_action.dtype))
+        if isinstance(arr, jax.Array):
+            return self.sim._place(arr.astype(self._state.prev_action.dtype))
+        return self.sim._place(np.asarray(arr, self._state.prev_action.dtype))  # NumPy cast, one transfer
 
     @property
     def state(self) -> core.SwarmState:

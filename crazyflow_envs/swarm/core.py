@@ -20,6 +20,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+from crazyflow_envs import transfer
 from crazyflow_envs.actions import ACTION_SIZE, ActionScale, action_to_command, stage_command
 from crazyflow_envs.swarm.formation import assign_slots, draw_slots
 from crazyflow_envs.swarm.observe import observe
@@ -274,6 +275,12 @@ def step(cfg: SwarmConfig, state: SwarmState, default_sim: SimData, action: jax.
 def compiled_step(cfg: SwarmConfig) -> Callable:
     """Jitted `step` for `cfg` (cached per configuration)."""
     return jax.jit(functools.partial(step, cfg))
+
+
+@functools.cache
+def compiled_packed_step(cfg: SwarmConfig) -> Callable:
+    """`step` for `cfg` with its outputs packed for one host copy per dtype (`transfer.packed_step`)."""
+    return transfer.packed_step(functools.partial(step, cfg))
 
 
 @functools.cache

@@ -8,7 +8,8 @@ against a reference computation in the same process, alternately, and only the r
 `sim drone-steps/s / reference elements/s` is compared with the one recorded in
 `benchmarks/regression_record.json`. The check fails only when a ratio drops below
 `TOLERANCE` (one half) of its record: shared CI machines are noisy, so a smaller drop is not
-evidence of a regression. Small sizes keep it to well under a minute.
+evidence of a regression. The process runs on one core, so that the number of cores does not move
+the ratio. Small sizes keep it to well under a minute.
 """
 
 from __future__ import annotations
@@ -24,6 +25,11 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+# One core, before JAX starts its thread pools: a machine with more cores would speed up the large
+# reference loops more than the sim's many small ones, and the ratio would move with the machine.
+if hasattr(os, "sched_setaffinity"):
+    os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402

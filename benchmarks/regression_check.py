@@ -26,11 +26,6 @@ from pathlib import Path
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-# One core, before JAX starts its thread pools: a machine with more cores would speed up the large
-# reference loops more than the sim's many small ones, and the ratio would move with the machine.
-if hasattr(os, "sched_setaffinity"):
-    os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
-
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
@@ -92,7 +87,24 @@ def rate(call, block, units: int, seconds: float = 0.2) -> float:
 
 
 def measure() -> dict[str, float]:
-    """Median over ROUNDS of sim/reference rate ratios, the two timed back to back each round."""
+    """Median over ROUNDS of sim/reference rate ratios, the two timed back to back each round.
+
+    Runs on one core (restored afterwards): with more cores the large reference loops would speed
+    up more than the sim's many small ones, and the ratio would move with the machine. Called
+    before JAX's first computation, as in the script, the pinning also holds for XLA's threads.
+    """
+    pinned = hasattr(os, "sched_setaffinity")
+    if pinned:
+        cores = os.sched_getaffinity(0)
+        os.sched_setaffinity(0, {min(cores)})
+    try:
+        return _measure()
+    finally:
+        if pinned:
+            os.sched_setaffinity(0, cores)
+
+
+def _measure() -> dict[str, float]:
     ref = reference()
     ratios = {}
     for cfg in CONFIGS:

@@ -1,8 +1,4 @@
-"""Shared test setup: a persistent JAX compilation cache so repeated runs skip recompiling.
-
-`JAX_CACHE_DIR=off` runs without it. CI does: on a fresh clone the cache starts empty and saves
-little, and jax 0.10.1 once crashed (SIGSEGV) while serialising an executable into it there.
-"""
+"""Shared test setup: a persistent JAX compilation cache so repeated runs skip recompiling."""
 
 from __future__ import annotations
 
@@ -13,11 +9,10 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import jax  # noqa: E402
 
-if os.environ.get("JAX_CACHE_DIR") != "off":
-    _CACHE = Path(os.environ.get("JAX_CACHE_DIR", Path(__file__).resolve().parent.parent / ".jax_cache"))
-    jax.config.update("jax_compilation_cache_dir", str(_CACHE))
-    # Subprocesses (train.py runs, the sharding checks) read the same cache through the environment.
-    os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(_CACHE))
-    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+_CACHE = Path(os.environ.get("JAX_CACHE_DIR", Path(__file__).resolve().parent.parent / ".jax_cache"))
+jax.config.update("jax_compilation_cache_dir", str(_CACHE))
+# Subprocesses (train.py runs, the sharding checks) read the same cache through the environment.
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(_CACHE))
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)

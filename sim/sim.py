@@ -51,6 +51,9 @@ class Sim:
         rng_key: seed (int) or JAX key of the sim's one random stream.
         devices: None for one device; an int n or a list of `jax.Device` to shard the world axis
             over n devices of the `device` platform (n_worlds must divide evenly).
+        step_kernel: how the step runs: "xla" (XLA's kernels), "pallas" (the whole `step(n)` as
+            one fused Triton kernel, `sim/fused.py`: one NVIDIA GPU, built-in stages; a pipeline
+            with a user stage falls back to "xla"), or "auto": "pallas" on one GPU, else "xla".
     """
 
     def __init__(
@@ -68,7 +71,8 @@ class Sim:
         device: str = "cpu",
         rng_key: int | jax.Array = 0,
         devices: int | list[jax.Device] | None = None,
-    ):
+        step_kernel: str = "auto",
+    ) -> None:
         self._n_worlds = check_count(n_worlds, "n_worlds")
         self._n_drones = check_count(n_drones, "n_drones")
         self.drone = check_drone(drone)
@@ -92,6 +96,7 @@ class Sim:
         except RuntimeError as e:
             raise ConfigError(f"device={device!r} is not available: {e}") from None
         self.device = self.devices[0]
+        self.step_kernel = self._resolve_step_kernel(step_kernel)
         if not isinstance(rng_key, (int, jax.Array)) or isinstance(rng_key, bool):
             raise ConfigError(f"rng_key must be an int seed or a JAX key, got {rng_key!r}")
 
@@ -116,6 +121,18 @@ class Sim:
             core=make_core(self._freq, w, d, rng_key),
         )
 
+    def _resolve_step_kernel(self, step_kernel: str) -> str:
+        choices = ("auto", "xla", "pallas")
+        if step_kernel not in choices:
+            raise ConfigError(f"step_kernel must be one of {choices}, got {step_kernel!r}")
+        one_gpu = self.device.platform == "gpu" and len(self.devices) == 1
+        if step_kernel == "pallas" and not one_gpu:
+            got = f"{len(self.devices)} {self.device.platform} device(s)"
+            raise ConfigError(f"step_kernel='pallas' needs exactly one NVIDIA GPU, got {got}")
+        if step_kernel == "auto":
+            return "pallas" if one_gpu else "xla"
+        return step_kernel
+
     def _default_step_pipeline(self) -> dict[str, StageFn]:
         stages = make_control_stages(
             self.control, self.dynamics, self.drone, self._freq, self.state_freq, self.attitude_freq,
@@ -128,7 +145,8 @@ class Sim:
 
     def build_step_fn(self) -> StepFn:
         """Compose `step_pipeline` into the pure, jitted `(data, n_steps) -> data` used by `step`."""
-        self._step = compile_step(tuple(self.step_pipeline.values()), make_refresh_deriv(self.dynamics))
+        stages = tuple(self.step_pipeline.values())
+        self._step = compile_step(stages, make_refresh_deriv(self.dynamics), self.step_kernel)
         return self._step
 
     def build_reset_fn(self) -> Any:  # noqa: ANN401
@@ -215,7 +233,8 @@ class Sim:
 
     def state_control(self, cmd: jax.Array | np.ndarray) -> None:
         """Stage a state command (n_worlds, n_drones, 13):
-        [x, y, z m, vx, vy, vz m/s, ax, ay, az m/s^2, yaw rad, roll_rate, pitch_rate, yaw_rate rad/s]."""
+        [x, y, z m, vx, vy, vz m/s, ax, ay, az m/s^2, yaw rad, roll_rate, pitch_rate, yaw_rate rad/s].
+        """
         self._stage(Control.state, cmd)
 
     def attitude_control(self, cmd: jax.Array | np.ndarray) -> None:

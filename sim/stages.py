@@ -21,6 +21,10 @@ from sim.state import SimData
 
 StageFn = Callable[[SimData], SimData]
 
+#: Built-in stage object -> (factory name, *arguments) of its struct-of-arrays twin in `sim.soa`.
+#: `compile_step` takes the fast path only when every stage of the pipeline is listed here.
+SOA_KEYS: dict[StageFn, tuple] = {}
+
 
 def is_due(sim_steps: jax.Array, last_tick: jax.Array, period: int) -> jax.Array:
     """(W, 1) bool: worlds whose controller ticks at this step (period in sim steps)."""
@@ -80,6 +84,7 @@ def make_state_stage(drone: str, freq: int, state_freq: int) -> StageFn:
 
         return _gated(due, period, tick, data)
 
+    SOA_KEYS[state_stage] = ("state", drone, freq, state_freq)
     return state_stage
 
 
@@ -112,6 +117,7 @@ def make_attitude_stage(drone: str, freq: int, attitude_freq: int) -> StageFn:
 
         return _gated(due, period, tick, data)
 
+    SOA_KEYS[attitude_stage] = ("attitude", drone, freq, attitude_freq)
     return attitude_stage
 
 
@@ -132,6 +138,7 @@ def make_attitude_commit_stage(freq: int, attitude_freq: int) -> StageFn:
 
         return _gated(due, period, tick, data)
 
+    SOA_KEYS[attitude_commit_stage] = ("attitude_commit", freq, attitude_freq)
     return attitude_commit_stage
 
 
@@ -154,6 +161,7 @@ def make_force_torque_stage(drone: str, freq: int, force_torque_freq: int) -> St
 
         return _gated(due, period, tick, data)
 
+    SOA_KEYS[force_torque_stage] = ("force_torque", drone, freq, force_torque_freq)
     return force_torque_stage
 
 
@@ -181,6 +189,7 @@ def make_integrate_stage(dynamics: Dynamics, integrator: Integrator, freq: int) 
         states = integrate(data.states, lambda s: dyn(s, cmd, params), dt)
         return data.replace(states=states)
 
+    SOA_KEYS[integrate_stage] = ("integrate", dynamics, integrator, freq)
     return integrate_stage
 
 
@@ -195,6 +204,11 @@ def clip_floor(data: SimData) -> SimData:
 def increment_steps(data: SimData) -> SimData:
     """Advance every world's step counter."""
     return data.replace(core=data.core.replace(steps=data.core.steps + 1))
+
+
+SOA_KEYS[rotor_vel_stage] = ("rotor_vel",)
+SOA_KEYS[clip_floor] = ("clip_floor",)
+SOA_KEYS[increment_steps] = ("increment_steps",)
 
 
 def make_control_stages(

@@ -14,7 +14,8 @@ import jax.numpy as jnp
 
 from sim.config import Dynamics
 from sim.dynamics import DYNAMICS
-from sim.stages import StageFn, dynamics_input
+from sim.fused import fused_advance
+from sim.stages import SOA_KEYS, StageFn, dynamics_input
 from sim.state import SimData
 
 StepFn = Callable[[SimData, int], SimData]
@@ -29,17 +30,39 @@ def make_refresh_deriv(dynamics: Dynamics) -> Callable[[SimData], SimData]:
     def refresh_deriv(data: SimData) -> SimData:
         return data.replace(states_deriv=dyn(data.states, dynamics_input(data, dynamics), data.params))
 
+    SOA_KEYS[refresh_deriv] = ("refresh_deriv", dynamics)
     return refresh_deriv
 
 
+#: How `compile_step` runs the loop: "xla" (XLA's kernels, any backend), "pallas" (one fused
+#: Triton kernel per call, NVIDIA GPUs, built-in stages only: `sim/fused.py`), "interpret" (that
+#: kernel through Pallas' interpreter, any backend: for tests).
+STEP_KERNELS = ("xla", "pallas", "interpret")
+
+
 @functools.cache
-def compile_step(stages: tuple[StageFn, ...], finalize: Callable[[SimData], SimData]) -> StepFn:
-    """A jitted `(data, n_steps) -> data` running `stages` n_steps times, then `finalize` once."""
+def compile_step(stages: tuple[StageFn, ...], finalize: Callable[[SimData], SimData], kernel: str = "xla") -> StepFn:
+    """A jitted `(data, n_steps) -> data` running `stages` n_steps times, then `finalize` once.
+
+    `kernel` is one of `STEP_KERNELS`; a pipeline with a user stage always runs on XLA.
+    """
+    if kernel not in STEP_KERNELS:
+        raise ValueError(f"kernel must be one of {STEP_KERNELS}, got {kernel!r}")
 
     def run_stages(data: SimData) -> SimData:
         for stage in stages:
             data = stage(data)
         return data
+
+    def xla_advance(data: SimData, n_steps: int) -> SimData:
+        once = run_stages(data)
+        if n_steps > 1:
+            once = _scan_variant(run_stages, data, once, n_steps)
+        return finalize(once)
+
+    advance = xla_advance
+    if kernel != "xla":
+        advance = fused_advance(stages, finalize, xla_advance, interpret=kernel == "interpret") or xla_advance
 
     # Leaf positions each (structure, n_steps) changes, recorded while tracing (see `_variant_mask`).
     changed: dict[tuple, tuple[bool, ...]] = {}
@@ -49,10 +72,7 @@ def compile_step(stages: tuple[StageFn, ...], finalize: Callable[[SimData], SimD
     # so the loop carries no buffers that nothing inside it reads.
     @functools.partial(jax.jit, static_argnames="n_steps")
     def step_changed(data: SimData, n_steps: int = 1) -> list[jax.Array]:
-        once = run_stages(data)
-        if n_steps > 1:
-            once = _scan_variant(run_stages, data, once, n_steps)
-        once = finalize(once)
+        once = advance(data, n_steps)
         once = once.replace(core=once.core.replace(mjx_synced=jnp.array(False)))
         leaves, treedef = jax.tree.flatten(data)
         new_leaves, new_def = jax.tree.flatten(once)

@@ -1,0 +1,594 @@
+"""The built-in stages written per component, for the fused GPU step (`sim/fused.py`).
+
+The public `SimData` keeps the component axis last, `(W, D, 3)` and so on. A GPU kernel that keeps
+a drone's state in registers needs every component as its own array (lane) instead: the fused
+kernel loads each component of the state, the controller memories and the parameters as one lane
+per drone of its block, runs the stages below on tuples of such lanes, and stores what changed
+back into the public layout. The arithmetic follows `sim/dynamics.py`,
+`sim/integration.py`, `sim/control/mellinger.py` and `sim/stages.py` operation for operation;
+`tests/sim/test_fused.py` holds the two to the same results in float32 and float64.
+
+A tuple `Vec` stands for an array whose last axis is split; a tuple of tuples `Mat` for a split
+`(..., 3, 3)` matrix, `m[i][j]` being entry (i, j).
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable, Sequence
+
+import jax
+import jax.numpy as jnp
+
+from sim.config import Dynamics, Integrator
+from sim.control.mellinger import MellingerParams, load_mellinger_params
+from sim.params import floor_clip_z, mixing_matrix
+from sim.stages import SOA_KEYS, StageFn, _due, increment_steps
+from sim.state import SimData, SimState, SimStateDeriv
+
+Vec = tuple[jax.Array, ...]
+Mat = tuple[Vec, ...]
+
+RPM_TO_RAD_S = 2.0 * jnp.pi / 60.0
+_MIX = mixing_matrix()
+
+
+def _gated(due: jax.Array | None, period: int, tick: StageFn, data: SimData) -> SimData:
+    """`sim.stages._gated` for lanes: skip the controller when no lane of the block is due.
+
+    Only the controller memories `tick` writes pass through the cond, so the others keep their
+    identity (the fused step neither carries nor stores them). `tick` selects per lane with `due`,
+    so the skip changes no result; `max` stands in for `any`, which Triton does not lower.
+    """
+    if due is None:
+        return tick(data)
+    leaves, treedef = jax.tree.flatten(data.controls)
+    written = [a is not b for a, b in zip(jax.tree.leaves(tick(data).controls), leaves, strict=True)]
+
+    def merge(sub: list[jax.Array]) -> object:
+        it = iter(sub)
+        return jax.tree.unflatten(treedef, [next(it) if w else leaf for leaf, w in zip(leaves, written, strict=True)])
+
+    def run(sub: list[jax.Array]) -> list[jax.Array]:
+        out = jax.tree.leaves(tick(data.replace(controls=merge(sub))).controls)
+        return [leaf for leaf, w in zip(out, written, strict=True) if w]
+
+    sub = [leaf for leaf, w in zip(leaves, written, strict=True) if w]
+    sub = jax.lax.cond(jnp.max(due.astype(jnp.int32)) > 0, run, lambda s: s, sub)
+    return data.replace(controls=merge(sub))
+
+
+# Small vector algebra on tuples -------------------------------------------------------------------
+
+
+def _where(due: jax.Array | None, new: Vec, old: Vec) -> Vec:
+    if due is None:
+        return tuple(new)
+    return tuple(jnp.where(due, a, b) for a, b in zip(new, old, strict=True))
+
+
+def _where1(due: jax.Array | None, new: jax.Array, old: jax.Array) -> jax.Array:
+    return new if due is None else jnp.where(due, new, old)
+
+
+def _cross(a: Vec, b: Vec) -> Vec:
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _matvec(m: Mat, v: Vec) -> Vec:
+    return tuple(sum(m[i][j] * v[j] for j in range(len(v))) for i in range(len(m)))
+
+
+def _matvec_t(m: Mat, v: Vec) -> Vec:
+    return tuple(sum(m[i][j] * v[i] for i in range(len(m))) for j in range(len(m[0])))
+
+
+def _sum(v: Sequence[jax.Array]) -> jax.Array:
+    out = v[0]
+    for x in v[1:]:
+        out = out + x
+    return out
+
+
+def _norm(v: Vec) -> jax.Array:
+    return jnp.sqrt(_sum([x * x for x in v]))
+
+
+def _unit(v: Vec) -> Vec:
+    n = _norm(v)
+    return tuple(x / n for x in v)
+
+
+def _mix(row: int, per_motor: Vec) -> jax.Array:
+    m = [float(x) for x in _MIX[row]]
+    return m[0] * per_motor[0] + m[1] * per_motor[1] + m[2] * per_motor[2] + m[3] * per_motor[3]
+
+
+def _mix_rows(per_axis: Vec) -> Vec:
+    return tuple(sum(float(_MIX[k, i]) * per_axis[k] for k in range(3)) for i in range(4))
+
+
+def _mix_sum(row: int, per_motor: Vec) -> jax.Array:
+    return sum(float(_MIX[row, i]) * per_motor[i] for i in range(4))
+
+
+# Rotations (sim/rotation.py) ----------------------------------------------------------------------
+
+
+def quat_to_matrix(q: Vec) -> Mat:
+    x, y, z, w = q
+    xx, yy, zz = x * x, y * y, z * z
+    xy, xz, yz, xw, yw, zw = x * y, x * z, y * z, x * w, y * w, z * w
+    return (
+        (1 - 2 * (yy + zz), 2 * (xy - zw), 2 * (xz + yw)),
+        (2 * (xy + zw), 1 - 2 * (xx + zz), 2 * (yz - xw)),
+        (2 * (xz - yw), 2 * (yz + xw), 1 - 2 * (xx + yy)),
+    )
+
+
+def _quat_multiply(q: Vec, p: Vec) -> Vec:
+    x1, y1, z1, w1 = q
+    x2, y2, z2, w2 = p
+    return (
+        w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+        w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+    )
+
+
+def _quat_from_rotvec(v: Vec) -> Vec:
+    angle_sq = _sum([x * x for x in v])
+    tiny = angle_sq < 1e-12
+    angle = jnp.sqrt(jnp.where(tiny, 1.0, angle_sq))
+    half_sinc = jnp.where(tiny, 0.5 - angle_sq / 48.0, jnp.sin(0.5 * angle) / jnp.where(tiny, 1.0, angle))
+    w = jnp.where(tiny, 1.0 - angle_sq / 8.0, jnp.cos(0.5 * angle))
+    return (v[0] * half_sinc, v[1] * half_sinc, v[2] * half_sinc, w)
+
+
+def _rotate_body(q: Vec, rotvec: Vec) -> Vec:
+    out = _quat_multiply(q, _quat_from_rotvec(rotvec))
+    n = _norm(out)
+    return tuple(x / n for x in out)
+
+
+def _quat_to_euler(q: Vec) -> Vec:
+    x, y, z, w = q
+    roll = jnp.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = jnp.arcsin(jnp.clip(2 * (w * y - x * z), -1.0, 1.0))
+    yaw = jnp.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+def _euler_to_matrix(rpy: Vec) -> Mat:
+    cr, sr = jnp.cos(rpy[0]), jnp.sin(rpy[0])
+    cp, sp = jnp.cos(rpy[1]), jnp.sin(rpy[1])
+    cy, sy = jnp.cos(rpy[2]), jnp.sin(rpy[2])
+    return (
+        (cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr),
+        (sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr),
+        (-sp, cp * sr, cp * cr),
+    )
+
+
+def _ang_vel_to_euler_rates(rpy: Vec, w: Vec) -> Vec:
+    sr, cr = jnp.sin(rpy[0]), jnp.cos(rpy[0])
+    cp, tp = jnp.cos(rpy[1]), jnp.tan(rpy[1])
+    wx, wy, wz = w
+    return wx + tp * (sr * wy + cr * wz), cr * wy - sr * wz, (sr * wy + cr * wz) / cp
+
+
+def _euler_accel_to_ang_acc(rpy: Vec, rpy_dot: Vec, rpy_ddot: Vec) -> Vec:
+    sr, cr = jnp.sin(rpy[0]), jnp.cos(rpy[0])
+    sp, cp = jnp.sin(rpy[1]), jnp.cos(rpy[1])
+    rd, pd, yd = rpy_dot
+    rdd, pdd, ydd = rpy_ddot
+    wx = rdd - sp * ydd - cp * pd * yd
+    wy = cr * pdd + sr * cp * ydd - sr * rd * pd + (cr * rd * cp - sr * sp * pd) * yd
+    wz = -sr * pdd + cr * cp * ydd - cr * rd * pd + (-sr * rd * cp - cr * sp * pd) * yd
+    return wx, wy, wz
+
+
+# Dynamics (sim/dynamics.py) -----------------------------------------------------------------------
+
+
+def _add(a: Vec, b: Vec) -> Vec:
+    return tuple(x + y for x, y in zip(a, b, strict=True))
+
+
+def _body_drag(rot: Mat, drag: Mat, vel: Vec) -> Vec:
+    return _matvec(rot, _matvec(drag, _matvec_t(rot, vel)))
+
+
+def first_principles(s: SimState, cmd: Vec, p: object) -> SimStateDeriv:
+    rpm = s.rotor_vel
+    rise, fall = p.rotor_dyn_rise, p.rotor_dyn_fall
+    rotor_acc = tuple(
+        jnp.where(c > r, rise[0] * (c - r) + rise[1] * (c * c - r * r), fall[0] * (c - r) + fall[1] * (c * c - r * r))
+        for c, r in zip(cmd, rpm, strict=True)
+    )
+    tc, qc = p.thrust_coef, p.torque_coef
+    thrusts = tuple(tc[0] + tc[1] * r + tc[2] * r * r for r in rpm)
+    drags = tuple(qc[0] + qc[1] * r + qc[2] * r * r for r in rpm)
+    rot = quat_to_matrix(s.quat)
+    total = _sum(thrusts)
+    drag = _body_drag(rot, p.drag_matrix, s.vel)
+    force = tuple(rot[i][2] * total + drag[i] + s.force[i] for i in range(3))
+    mass = p.mass[0]
+    acc = tuple(p.gravity[i] + force[i] / mass for i in range(3))
+
+    arm, w = p.arm_length[0], s.ang_vel
+    h = p.prop_inertia[0] * _mix(2, tuple(r * RPM_TO_RAD_S for r in rpm))
+    h_dot = p.prop_inertia[0] * _mix(2, tuple(a * RPM_TO_RAD_S for a in rotor_acc))
+    torque = (arm * _mix(0, thrusts) + w[1] * h, arm * _mix(1, thrusts) - w[0] * h, _mix(2, drags) + h_dot)
+    ext, gyro = _matvec_t(rot, s.torque), _cross(w, _matvec(p.J, w))
+    torque = tuple(torque[i] + ext[i] - gyro[i] for i in range(3))
+    ang_acc = _matvec(p.J_inv, torque)
+    return SimStateDeriv(vel=s.vel, ang_vel=w, acc=acc, ang_acc=ang_acc, rotor_acc=rotor_acc)
+
+
+def _so_rpy_common(s: SimState, cmd: Vec, p: object, thrust: jax.Array) -> tuple[Mat, Vec, Vec]:
+    rpy = _quat_to_euler(s.quat)
+    rpy_dot = _ang_vel_to_euler_rates(rpy, s.ang_vel)
+    rpy_ddot = tuple(
+        p.rpy_coef[i] * rpy[i] + p.rpy_rate_coef[i] * rpy_dot[i] + p.rpy_cmd_coef[i] * cmd[i] for i in range(3)
+    )
+    rot = quat_to_matrix(s.quat)
+    ang_acc = _add(_euler_accel_to_ang_acc(rpy, rpy_dot, rpy_ddot), _matvec(p.J_inv, _matvec_t(rot, s.torque)))
+    collective = p.thrust_offset[0] + p.thrust_gain[0] * thrust
+    force = tuple(rot[i][2] * collective + s.force[i] for i in range(3))
+    return rot, force, ang_acc
+
+
+def _acc(p: object, force: Vec) -> Vec:
+    return tuple(p.gravity[i] + force[i] / p.mass[0] for i in range(3))
+
+
+def so_rpy(s: SimState, cmd: Vec, p: object) -> SimStateDeriv:
+    _, force, ang_acc = _so_rpy_common(s, cmd, p, cmd[3])
+    zeros = tuple(jnp.zeros_like(r) for r in s.rotor_vel)
+    return SimStateDeriv(s.vel, s.ang_vel, _acc(p, force), ang_acc, zeros)
+
+
+def so_rpy_rotor(s: SimState, cmd: Vec, p: object) -> SimStateDeriv:
+    thrust = s.rotor_vel[0]
+    _, force, ang_acc = _so_rpy_common(s, cmd, p, thrust)
+    thrust_dot = p.thrust_lag_coef[0] * (cmd[3] - thrust)
+    return SimStateDeriv(s.vel, s.ang_vel, _acc(p, force), ang_acc, (thrust_dot,) * len(s.rotor_vel))
+
+
+def so_rpy_rotor_drag(s: SimState, cmd: Vec, p: object) -> SimStateDeriv:
+    thrust = s.rotor_vel[0]
+    rot, force, ang_acc = _so_rpy_common(s, cmd, p, thrust)
+    force = _add(force, _body_drag(rot, p.drag_matrix, s.vel))
+    thrust_dot = p.thrust_lag_coef[0] * (cmd[3] - thrust)
+    return SimStateDeriv(s.vel, s.ang_vel, _acc(p, force), ang_acc, (thrust_dot,) * len(s.rotor_vel))
+
+
+DYNAMICS = {
+    Dynamics.first_principles: first_principles,
+    Dynamics.so_rpy: so_rpy,
+    Dynamics.so_rpy_rotor: so_rpy_rotor,
+    Dynamics.so_rpy_rotor_drag: so_rpy_rotor_drag,
+}
+
+
+# Integrators (sim/integration.py) -----------------------------------------------------------------
+
+
+def _axpy(x: Vec, dt: float | jax.Array, d: Vec) -> Vec:
+    return tuple(a + dt * b for a, b in zip(x, d, strict=True))
+
+
+def _scale(dt: float | jax.Array, v: Vec) -> Vec:
+    return tuple(dt * x for x in v)
+
+
+def apply_deriv(s: SimState, d: SimStateDeriv, dt: float | jax.Array) -> SimState:
+    return s.replace(
+        pos=_axpy(s.pos, dt, d.vel),
+        quat=_rotate_body(s.quat, _scale(dt, d.ang_vel)),
+        vel=_axpy(s.vel, dt, d.acc),
+        ang_vel=_axpy(s.ang_vel, dt, d.ang_acc),
+        rotor_vel=_axpy(s.rotor_vel, dt, d.rotor_acc),
+    )
+
+
+def integrate_euler(s: SimState, deriv_fn: Callable, dt: float) -> SimState:
+    return apply_deriv(s, deriv_fn(s), dt)
+
+
+def integrate_symplectic_euler(s: SimState, deriv_fn: Callable, dt: float) -> SimState:
+    d = deriv_fn(s)
+    vel = _axpy(s.vel, dt, d.acc)
+    ang_vel = _axpy(s.ang_vel, dt, d.ang_acc)
+    return s.replace(
+        pos=_axpy(s.pos, dt, vel),
+        quat=_rotate_body(s.quat, _scale(dt, ang_vel)),
+        vel=vel,
+        ang_vel=ang_vel,
+        rotor_vel=_axpy(s.rotor_vel, dt, d.rotor_acc),
+    )
+
+
+def _dexpinv(rotvec: Vec, ang_vel: Vec) -> Vec:
+    c = _cross(rotvec, ang_vel)
+    cc = _cross(rotvec, c)
+    return tuple(ang_vel[i] + 0.5 * c[i] + cc[i] / 12.0 for i in range(3))
+
+
+def integrate_rk4(s: SimState, deriv_fn: Callable, dt: float) -> SimState:
+    """`sim.integration.integrate_rk4` with its last three stages as one loop.
+
+    The kernel then holds two copies of the dynamics instead of four, which Triton compiles about
+    twice as fast. Stage i = 2, 3, 4 evaluates f at U(s, k_{i-1}, c_i dt) with c = (1/2, 1/2, 1),
+    maps its body rate by dexpinv(c_i dt k_{i-1}.ang_vel) and adds it with weight (2, 2, 1) / 6.
+    """
+
+    def stage(i: jax.Array, carry: tuple[SimStateDeriv, SimStateDeriv]) -> tuple[SimStateDeriv, SimStateDeriv]:
+        prev, total = carry
+        # Arithmetic on a 0/1 flag, not `where`: Triton does not lower a select of scalars here.
+        last = (i == 2).astype(s.pos[0].dtype)
+        h = dt * (0.5 + 0.5 * last)
+        k = deriv_fn(apply_deriv(s, prev, h))
+        k = k.replace(ang_vel=_dexpinv(_scale(h, prev.ang_vel), k.ang_vel))
+        weight = (2.0 - last) / 6.0
+        return k, jax.tree.map(lambda acc, x: acc + weight * x, total, k)
+
+    k1 = deriv_fn(s)
+    _, avg = jax.lax.fori_loop(0, 3, stage, (k1, jax.tree.map(lambda x: x / 6.0, k1)))
+    return apply_deriv(s, avg, dt)
+
+
+INTEGRATORS = {
+    Integrator.euler: integrate_euler,
+    Integrator.symplectic_euler: integrate_symplectic_euler,
+    Integrator.rk4: integrate_rk4,
+}
+
+
+# Mellinger controller (sim/control/mellinger.py) --------------------------------------------------
+
+
+def state2attitude(
+    pos: Vec, quat: Vec, vel: Vec, cmd: Vec, pos_err_i: Vec, g: MellingerParams, ctrl_freq: float
+) -> tuple[Vec, Vec]:
+    dt = 1.0 / ctrl_freq
+    e_p = tuple(cmd[i] - pos[i] for i in range(3))
+    e_v = tuple(cmd[3 + i] - vel[i] for i in range(3))
+    lim = g.pos_integral_limit
+    pos_err_i = tuple(jnp.clip(pos_err_i[i] + e_p[i] * dt, -lim[i], lim[i]) for i in range(3))
+    force = tuple(
+        g.mass * (cmd[6 + i] - g.gravity[i]) + g.kp[i] * e_p[i] + g.kd[i] * e_v[i] + g.ki[i] * pos_err_i[i]
+        for i in range(3)
+    )
+    yaw = cmd[9]
+    z_d = _unit(force)
+    x_c = (jnp.cos(yaw), jnp.sin(yaw), jnp.zeros_like(yaw))
+    y_d = _unit(_cross(z_d, x_c))
+    x_d = _cross(y_d, z_d)
+    # matrix_to_euler of the matrix with columns x_d, y_d, z_d
+    roll = jnp.arctan2(y_d[2], z_d[2])
+    pitch = jnp.arcsin(jnp.clip(-x_d[2], -1.0, 1.0))
+    yaw_out = jnp.arctan2(x_d[1], x_d[0])
+    rot = quat_to_matrix(quat)
+    thrust = g.thrust_scale * _sum([force[i] * rot[i][2] for i in range(3)])
+    return (roll, pitch, yaw_out, thrust), pos_err_i
+
+
+def attitude2force_torque(
+    quat: Vec, ang_vel: Vec, cmd: Vec, r_int: Vec, prev_w: Vec, prev_w_des: Vec, w_des: Vec,
+    g: MellingerParams, ctrl_freq: float,
+) -> tuple[Vec, Vec]:  # fmt: skip
+    dt = 1.0 / ctrl_freq
+    thrust = cmd[3]
+    rot = quat_to_matrix(quat)
+    rd = _euler_to_matrix(cmd[:3])
+    re = tuple(tuple(sum(rd[k][i] * rot[k][j] for k in range(3)) for j in range(3)) for i in range(3))
+    e_r = (re[2][1] - re[1][2], re[0][2] - re[2][0], re[1][0] - re[0][1])
+    e_w = tuple(w_des[i] - ang_vel[i] for i in range(3))
+    mask = (1.0, 1.0, 0.0)
+    delta = tuple(((w_des[i] - prev_w_des[i]) - (ang_vel[i] - prev_w[i])) / dt * mask[i] for i in range(3))
+    lim = g.att_integral_limit
+    r_int = tuple(jnp.clip(r_int[i] - e_r[i] * dt, -lim[i], lim[i]) for i in range(3))
+    tau = tuple(
+        -g.kR[i] * e_r[i] + g.kw[i] * e_w[i] + g.ki_m[i] * r_int[i] + g.kd_omega[i] * delta[i] for i in range(3)
+    )
+    tau = tuple(jnp.clip(tau[i], -g.torque_pwm_max[i], g.torque_pwm_max[i]) for i in range(3))
+    tau = tuple(jnp.where(thrust > 0, t, 0.0) for t in tau)
+    base = thrust / 4 * g.pwm_max / g.thrust_max
+    half = (0.5, 0.5, 1.0)
+    pwm = tuple(base + m for m in _mix_rows(tuple(tau[i] * half[i] for i in range(3))))
+    all_zero = (pwm[0] == 0) & (pwm[1] == 0) & (pwm[2] == 0) & (pwm[3] == 0)
+    pwm = tuple(jnp.where(all_zero, x, jnp.clip(x, g.pwm_min, g.pwm_max)) for x in pwm)
+    motor_force = tuple(x * g.thrust_max / g.pwm_max for x in pwm)
+    arm, kappa = g.arm_length, g.yaw_torque_per_thrust
+    ft = (
+        _sum(motor_force),
+        arm * _mix_sum(0, motor_force),
+        arm * _mix_sum(1, motor_force),
+        kappa * _mix_sum(2, motor_force),
+    )
+    return ft, r_int
+
+
+def force_torque2rotor_vel(ft: Vec, g: MellingerParams) -> Vec:
+    thrust = ft[0]
+    scaled = (ft[1] / g.arm_length, ft[2] / g.arm_length, ft[3] / g.yaw_torque_per_thrust)
+    motor_force = tuple((thrust + m) / 4.0 for m in _mix_rows(scaled))
+    motor_force = tuple(jnp.where(thrust == 0, 0.0, jnp.clip(f, g.thrust_min, g.thrust_max)) for f in motor_force)
+    k0, k1, k2 = g.thrust_coef
+    return tuple((-k1 + jnp.sqrt(jnp.maximum(k1 * k1 - 4 * k2 * (k0 - f), 0.0))) / (2 * k2) for f in motor_force)
+
+
+# Stages (sim/stages.py) ---------------------------------------------------------------------------
+
+
+@functools.cache
+def make_state_stage(drone: str, freq: int, state_freq: int) -> StageFn:
+    period = freq // state_freq
+
+    def state_stage(data: SimData) -> SimData:
+        gains = load_mellinger_params(drone)
+        ctrl, att = data.controls.state, data.controls.attitude
+        due = _due(data.core.steps, ctrl.steps, period)
+
+        def tick(data: SimData) -> SimData:
+            s = data.states
+            cmd = _where(due, ctrl.staged_cmd, ctrl.cmd)
+            rpyt, pos_err_i = state2attitude(s.pos, s.quat, s.vel, cmd, ctrl.pos_err_i, gains, state_freq)
+            new_ctrl = ctrl.replace(
+                cmd=cmd,
+                steps=_where1(due, data.core.steps, ctrl.steps),
+                pos_err_i=_where(due, pos_err_i, ctrl.pos_err_i),
+            )
+            new_att = att.replace(
+                staged_cmd=_where(due, rpyt, att.staged_cmd), ang_vel_des=_where(due, cmd[10:13], att.ang_vel_des)
+            )
+            return data.replace(controls=data.controls.replace(state=new_ctrl, attitude=new_att))
+
+        return _gated(due, period, tick, data)
+
+    return state_stage
+
+
+@functools.cache
+def make_attitude_stage(drone: str, freq: int, attitude_freq: int) -> StageFn:
+    period = freq // attitude_freq
+
+    def attitude_stage(data: SimData) -> SimData:
+        gains = load_mellinger_params(drone)
+        ctrl, ft = data.controls.attitude, data.controls.force_torque
+        due = _due(data.core.steps, ctrl.steps, period)
+
+        def tick(data: SimData) -> SimData:
+            s = data.states
+            cmd = _where(due, ctrl.staged_cmd, ctrl.cmd)
+            force_torque, r_int = attitude2force_torque(
+                s.quat, s.ang_vel, cmd, ctrl.r_int_error, ctrl.prev_ang_vel, ctrl.prev_ang_vel_des, ctrl.ang_vel_des,
+                gains, attitude_freq,
+            )  # fmt: skip
+            new_ctrl = ctrl.replace(
+                cmd=cmd,
+                steps=_where1(due, data.core.steps, ctrl.steps),
+                r_int_error=_where(due, r_int, ctrl.r_int_error),
+                prev_ang_vel=_where(due, s.ang_vel, ctrl.prev_ang_vel),
+                prev_ang_vel_des=_where(due, ctrl.ang_vel_des, ctrl.prev_ang_vel_des),
+            )
+            new_ft = ft.replace(staged_cmd=_where(due, force_torque, ft.staged_cmd))
+            return data.replace(controls=data.controls.replace(attitude=new_ctrl, force_torque=new_ft))
+
+        return _gated(due, period, tick, data)
+
+    return attitude_stage
+
+
+@functools.cache
+def make_attitude_commit_stage(freq: int, attitude_freq: int) -> StageFn:
+    period = freq // attitude_freq
+
+    def attitude_commit_stage(data: SimData) -> SimData:
+        ctrl, p = data.controls.attitude, data.params
+        due = _due(data.core.steps, ctrl.steps, period)
+
+        def tick(data: SimData) -> SimData:
+            sc = ctrl.staged_cmd
+            thrust = jnp.clip(sc[3], 4 * p.thrust_min[0], 4 * p.thrust_max[0])
+            staged = (*sc[:3], thrust)
+            new_ctrl = ctrl.replace(cmd=_where(due, staged, ctrl.cmd), steps=_where1(due, data.core.steps, ctrl.steps))
+            return data.replace(controls=data.controls.replace(attitude=new_ctrl))
+
+        return _gated(due, period, tick, data)
+
+    return attitude_commit_stage
+
+
+@functools.cache
+def make_force_torque_stage(drone: str, freq: int, force_torque_freq: int) -> StageFn:
+    period = freq // force_torque_freq
+
+    def force_torque_stage(data: SimData) -> SimData:
+        gains = load_mellinger_params(drone)
+        ctrl, rotor = data.controls.force_torque, data.controls.rotor_vel
+        due = _due(data.core.steps, ctrl.steps, period)
+
+        def tick(data: SimData) -> SimData:
+            cmd = _where(due, ctrl.staged_cmd, ctrl.cmd)
+            rpm = force_torque2rotor_vel(cmd, gains)
+            new_ctrl = ctrl.replace(cmd=cmd, steps=_where1(due, data.core.steps, ctrl.steps))
+            new_rotor = rotor.replace(staged_cmd=_where(due, rpm, rotor.staged_cmd))
+            return data.replace(controls=data.controls.replace(force_torque=new_ctrl, rotor_vel=new_rotor))
+
+        return _gated(due, period, tick, data)
+
+    return force_torque_stage
+
+
+def rotor_vel_stage(data: SimData) -> SimData:
+    rotor, p = data.controls.rotor_vel, data.params
+    cmd = tuple(jnp.clip(x, p.rpm_min[0], p.rpm_max[0]) for x in rotor.staged_cmd)
+    return data.replace(controls=data.controls.replace(rotor_vel=rotor.replace(cmd=cmd)))
+
+
+@functools.cache
+def make_integrate_stage(dynamics: Dynamics, integrator: Integrator, freq: int) -> StageFn:
+    dyn, integrate, dt = DYNAMICS[dynamics], INTEGRATORS[integrator], 1.0 / freq
+
+    def integrate_stage(data: SimData) -> SimData:
+        c = data.controls
+        cmd = c.rotor_vel.cmd if dynamics == Dynamics.first_principles else c.attitude.cmd
+        params = data.params
+
+        return data.replace(states=integrate(data.states, lambda s: dyn(s, cmd, params), dt))
+
+    return integrate_stage
+
+
+@functools.cache
+def make_refresh_deriv(dynamics: Dynamics) -> StageFn:
+    dyn = DYNAMICS[dynamics]
+
+    def refresh_deriv(data: SimData) -> SimData:
+        c = data.controls
+        cmd = c.rotor_vel.cmd if dynamics == Dynamics.first_principles else c.attitude.cmd
+        return data.replace(states_deriv=dyn(data.states, cmd, data.params))
+
+    return refresh_deriv
+
+
+def clip_floor(data: SimData) -> SimData:
+    s, z_min = data.states, floor_clip_z()
+    z = s.pos[2]
+    below = z < z_min
+    pos = (s.pos[0], s.pos[1], jnp.where(below, z_min, z))
+    return data.replace(states=s.replace(pos=pos, vel=tuple(jnp.where(below, 0.0, v) for v in s.vel)))
+
+
+_FACTORIES: dict[str, Callable[..., StageFn]] = {
+    "state": make_state_stage,
+    "attitude": make_attitude_stage,
+    "attitude_commit": make_attitude_commit_stage,
+    "force_torque": make_force_torque_stage,
+    "integrate": make_integrate_stage,
+    "refresh_deriv": make_refresh_deriv,
+}
+_FIXED: dict[str, StageFn] = {
+    "rotor_vel": rotor_vel_stage,
+    "clip_floor": clip_floor,
+    "increment_steps": increment_steps,
+}
+
+
+def soa_stages(stages: tuple[StageFn, ...]) -> tuple[StageFn, ...] | None:
+    """The struct-of-arrays twins of `stages`, or None if any stage is not a built-in one."""
+    out = []
+    for stage in stages:
+        key = SOA_KEYS.get(stage)
+        if key is None:
+            return None
+        name, *args = key
+        out.append(_FACTORIES[name](*args) if name in _FACTORIES else _FIXED[name])
+    return tuple(out)
+
+
+__all__ = ["soa_stages"]

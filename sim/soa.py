@@ -318,25 +318,31 @@ def _dexpinv(rotvec: Vec, ang_vel: Vec) -> Vec:
 
 
 def integrate_rk4(s: SimState, deriv_fn: Callable, dt: float) -> SimState:
-    """`sim.integration.integrate_rk4` with its last three stages as one loop.
+    """`sim.integration.integrate_rk4` with its four stages as one loop.
 
-    The kernel then holds two copies of the dynamics instead of four, which Triton compiles about
-    twice as fast. Stage i = 2, 3, 4 evaluates f at U(s, k_{i-1}, c_i dt) with c = (1/2, 1/2, 1),
-    maps its body rate by dexpinv(c_i dt k_{i-1}.ang_vel) and adds it with weight (2, 2, 1) / 6.
+    The kernel then holds one copy of the dynamics instead of four, which Triton compiles several
+    times faster. Stage i evaluates f at x_i (x_1 = s exactly), maps its body rate by
+    dexpinv(c_i dt k_{i-1}.ang_vel) with c = (0, 1/2, 1/2, 1) (the identity for i = 1), adds it
+    with weight (1, 2, 2, 1) / 6 and forms the next stage's point x_{i+1} = U(s, k_i, c_{i+1} dt).
     """
+    dtype = s.pos[0].dtype
 
-    def stage(i: jax.Array, carry: tuple[SimStateDeriv, SimStateDeriv]) -> tuple[SimStateDeriv, SimStateDeriv]:
-        prev, total = carry
-        # Arithmetic on a 0/1 flag, not `where`: Triton does not lower a select of scalars here.
-        last = (i == 2).astype(s.pos[0].dtype)
-        h = dt * (0.5 + 0.5 * last)
-        k = deriv_fn(apply_deriv(s, prev, h))
+    def stage(i: jax.Array, carry: tuple) -> tuple:
+        x, prev, total = carry
+        # Arithmetic on 0/1 flags, not `where`: Triton does not lower a select of scalars here.
+        first, last, third = ((i == j).astype(dtype) for j in (0, 3, 2))
+        h = dt * (0.5 - 0.5 * first + 0.5 * last)
+        k = deriv_fn(x)
         k = k.replace(ang_vel=_dexpinv(_scale(h, prev.ang_vel), k.ang_vel))
-        weight = (2.0 - last) / 6.0
-        return k, jax.tree.map(lambda acc, x: acc + weight * x, total, k)
+        weight = (2.0 - first - last) / 6.0
+        total = jax.tree.map(lambda acc, v: acc + weight * v, total, k)
+        return apply_deriv(s, k, dt * (0.5 + 0.5 * third)), k, total
 
-    k1 = deriv_fn(s)
-    _, avg = jax.lax.fori_loop(0, 3, stage, (k1, jax.tree.map(lambda x: x / 6.0, k1)))
+    def zeros(v: Vec) -> Vec:
+        return tuple(jnp.zeros_like(c) for c in v)
+
+    zero = SimStateDeriv(zeros(s.vel), zeros(s.ang_vel), zeros(s.vel), zeros(s.ang_vel), zeros(s.rotor_vel))
+    _, _, avg = jax.lax.fori_loop(0, 4, stage, (s, zero, zero))
     return apply_deriv(s, avg, dt)
 
 

@@ -116,6 +116,7 @@ def _mix_sum(row: int, per_motor: Vec) -> jax.Array:
 
 
 def quat_to_matrix(q: Vec) -> Mat:
+    """Per-component `sim.rotation.quat_to_matrix`: rotation matrix of a scalar-last quaternion."""
     x, y, z, w = q
     xx, yy, zz = x * x, y * y, z * z
     xy, xz, yz, xw, yw, zw = x * y, x * z, y * z, x * w, y * w, z * w
@@ -201,6 +202,7 @@ def _body_drag(rot: Mat, drag: Mat, vel: Vec) -> Vec:
 
 
 def first_principles(s: SimState, cmd: Vec, p: object) -> SimStateDeriv:
+    """Per-component `sim.dynamics.first_principles` (cmd: four rotor speeds [RPM])."""
     rpm = s.rotor_vel
     rise, fall = p.rotor_dyn_rise, p.rotor_dyn_fall
     rotor_acc = tuple(
@@ -245,12 +247,14 @@ def _acc(p: object, force: Vec) -> Vec:
 
 
 def so_rpy(s: SimState, cmd: Vec, p: object) -> SimStateDeriv:
+    """Per-component `sim.dynamics.so_rpy` (cmd: roll, pitch, yaw [rad], collective thrust [N])."""
     _, force, ang_acc = _so_rpy_common(s, cmd, p, cmd[3])
     zeros = tuple(jnp.zeros_like(r) for r in s.rotor_vel)
     return SimStateDeriv(s.vel, s.ang_vel, _acc(p, force), ang_acc, zeros)
 
 
 def so_rpy_rotor(s: SimState, cmd: Vec, p: object) -> SimStateDeriv:
+    """Per-component `sim.dynamics.so_rpy_rotor`."""
     thrust = s.rotor_vel[0]
     _, force, ang_acc = _so_rpy_common(s, cmd, p, thrust)
     thrust_dot = p.thrust_lag_coef[0] * (cmd[3] - thrust)
@@ -258,6 +262,7 @@ def so_rpy_rotor(s: SimState, cmd: Vec, p: object) -> SimStateDeriv:
 
 
 def so_rpy_rotor_drag(s: SimState, cmd: Vec, p: object) -> SimStateDeriv:
+    """Per-component `sim.dynamics.so_rpy_rotor_drag`."""
     thrust = s.rotor_vel[0]
     rot, force, ang_acc = _so_rpy_common(s, cmd, p, thrust)
     force = _add(force, _body_drag(rot, p.drag_matrix, s.vel))
@@ -285,6 +290,7 @@ def _scale(dt: float | jax.Array, v: Vec) -> Vec:
 
 
 def apply_deriv(s: SimState, d: SimStateDeriv, dt: float | jax.Array) -> SimState:
+    """Per-component `sim.integration.apply_deriv`: U(s, d, dt)."""
     return s.replace(
         pos=_axpy(s.pos, dt, d.vel),
         quat=_rotate_body(s.quat, _scale(dt, d.ang_vel)),
@@ -295,10 +301,12 @@ def apply_deriv(s: SimState, d: SimStateDeriv, dt: float | jax.Array) -> SimStat
 
 
 def integrate_euler(s: SimState, deriv_fn: Callable, dt: float) -> SimState:
+    """Per-component `sim.integration.integrate_euler`."""
     return apply_deriv(s, deriv_fn(s), dt)
 
 
 def integrate_symplectic_euler(s: SimState, deriv_fn: Callable, dt: float) -> SimState:
+    """Per-component `sim.integration.integrate_symplectic_euler`."""
     d = deriv_fn(s)
     vel = _axpy(s.vel, dt, d.acc)
     ang_vel = _axpy(s.ang_vel, dt, d.ang_acc)
@@ -359,6 +367,7 @@ INTEGRATORS = {
 def state2attitude(
     pos: Vec, quat: Vec, vel: Vec, cmd: Vec, pos_err_i: Vec, g: MellingerParams, ctrl_freq: float
 ) -> tuple[Vec, Vec]:
+    """Per-component `sim.control.mellinger.state2attitude`: (roll, pitch, yaw, thrust), new integral."""
     dt = 1.0 / ctrl_freq
     e_p = tuple(cmd[i] - pos[i] for i in range(3))
     e_v = tuple(cmd[3 + i] - vel[i] for i in range(3))
@@ -386,6 +395,7 @@ def attitude2force_torque(
     quat: Vec, ang_vel: Vec, cmd: Vec, r_int: Vec, prev_w: Vec, prev_w_des: Vec, w_des: Vec,
     g: MellingerParams, ctrl_freq: float,
 ) -> tuple[Vec, Vec]:  # fmt: skip
+    """Per-component `sim.control.mellinger.attitude2force_torque`: (thrust, torques), new integral."""
     dt = 1.0 / ctrl_freq
     thrust = cmd[3]
     rot = quat_to_matrix(quat)
@@ -419,6 +429,7 @@ def attitude2force_torque(
 
 
 def force_torque2rotor_vel(ft: Vec, g: MellingerParams) -> Vec:
+    """Per-component `sim.control.mellinger.attitude2force_torque`: (thrust, torques), new integral."""
     thrust = ft[0]
     scaled = (ft[1] / g.arm_length, ft[2] / g.arm_length, ft[3] / g.yaw_torque_per_thrust)
     motor_force = tuple((thrust + m) / 4.0 for m in _mix_rows(scaled))
@@ -432,6 +443,7 @@ def force_torque2rotor_vel(ft: Vec, g: MellingerParams) -> Vec:
 
 @functools.cache
 def make_state_stage(drone: str, freq: int, state_freq: int) -> StageFn:
+    """Per-component `sim.stages.make_state_stage`."""
     period = freq // state_freq
 
     def state_stage(data: SimData) -> SimData:
@@ -460,6 +472,7 @@ def make_state_stage(drone: str, freq: int, state_freq: int) -> StageFn:
 
 @functools.cache
 def make_attitude_stage(drone: str, freq: int, attitude_freq: int) -> StageFn:
+    """Per-component `sim.stages.make_attitude_stage`."""
     period = freq // attitude_freq
 
     def attitude_stage(data: SimData) -> SimData:
@@ -491,6 +504,7 @@ def make_attitude_stage(drone: str, freq: int, attitude_freq: int) -> StageFn:
 
 @functools.cache
 def make_attitude_commit_stage(freq: int, attitude_freq: int) -> StageFn:
+    """Per-component `sim.stages.make_attitude_commit_stage`."""
     period = freq // attitude_freq
 
     def attitude_commit_stage(data: SimData) -> SimData:
@@ -511,6 +525,7 @@ def make_attitude_commit_stage(freq: int, attitude_freq: int) -> StageFn:
 
 @functools.cache
 def make_force_torque_stage(drone: str, freq: int, force_torque_freq: int) -> StageFn:
+    """Per-component `sim.stages.make_force_torque_stage`."""
     period = freq // force_torque_freq
 
     def force_torque_stage(data: SimData) -> SimData:
@@ -531,6 +546,7 @@ def make_force_torque_stage(drone: str, freq: int, force_torque_freq: int) -> St
 
 
 def rotor_vel_stage(data: SimData) -> SimData:
+    """Per-component `sim.stages.rotor_vel_stage`."""
     rotor, p = data.controls.rotor_vel, data.params
     cmd = tuple(jnp.clip(x, p.rpm_min[0], p.rpm_max[0]) for x in rotor.staged_cmd)
     return data.replace(controls=data.controls.replace(rotor_vel=rotor.replace(cmd=cmd)))
@@ -538,6 +554,7 @@ def rotor_vel_stage(data: SimData) -> SimData:
 
 @functools.cache
 def make_integrate_stage(dynamics: Dynamics, integrator: Integrator, freq: int) -> StageFn:
+    """Per-component `sim.stages.make_integrate_stage`."""
     dyn, integrate, dt = DYNAMICS[dynamics], INTEGRATORS[integrator], 1.0 / freq
 
     def integrate_stage(data: SimData) -> SimData:
@@ -552,6 +569,7 @@ def make_integrate_stage(dynamics: Dynamics, integrator: Integrator, freq: int) 
 
 @functools.cache
 def make_refresh_deriv(dynamics: Dynamics) -> StageFn:
+    """Per-component `sim.step.make_refresh_deriv`."""
     dyn = DYNAMICS[dynamics]
 
     def refresh_deriv(data: SimData) -> SimData:
@@ -563,6 +581,7 @@ def make_refresh_deriv(dynamics: Dynamics) -> StageFn:
 
 
 def clip_floor(data: SimData) -> SimData:
+    """Per-component `sim.stages.clip_floor`."""
     s, z_min = data.states, floor_clip_z()
     z = s.pos[2]
     below = z < z_min

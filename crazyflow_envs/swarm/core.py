@@ -272,12 +272,6 @@ def step(cfg: SwarmConfig, state: SwarmState, default_sim: SimData, action: jax.
 
 
 @functools.cache
-def compiled_step(cfg: SwarmConfig) -> Callable:
-    """Jitted `step` for `cfg` (cached per configuration)."""
-    return jax.jit(functools.partial(step, cfg))
-
-
-@functools.cache
 def compiled_packed_step(cfg: SwarmConfig) -> Callable:
     """`step` for `cfg` with its outputs packed for one host copy per dtype (`transfer.packed_step`)."""
     return transfer.packed_step(functools.partial(step, cfg))

@@ -187,3 +187,15 @@ def test_step_kernel_argument():
             Sim(step_kernel="pallas")
     with pytest.raises(ValueError, match="kernel must be one of"):
         compile_step((), make_refresh_deriv(Sim().dynamics), "cuda")
+
+
+@pytest.mark.parametrize("kernel", KERNELS)
+def test_fused_step_under_vmap(kernel):
+    sim = make_sim("first_principles", "attitude", "euler", kernel, n_worlds=2)
+    fused, xla = both_paths(sim, kernel)
+    data = perturbed(sim)
+    lifted = data.replace(states=data.states.replace(vel=data.states.vel + 0.3))
+    stack = jax.tree.map(lambda a, b: jnp.stack([a, b]), data, lifted)
+    new = jax.vmap(lambda d: fused(d, 10))(stack)
+    for i, d in enumerate((data, lifted)):
+        assert_close(jax.tree.map(lambda x, i=i: x[i], new), xla(d, 10), 1e-5)

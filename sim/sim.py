@@ -33,6 +33,14 @@ if TYPE_CHECKING:
     from sim.mjx_scene import SceneHost
 
 
+def _is_cuda(device: jax.Device) -> bool:
+    """Whether `device` is an NVIDIA GPU (the fused kernel is Triton code for CUDA)."""
+    try:
+        return device in jax.devices("cuda")
+    except RuntimeError:  # no CUDA backend in this process
+        return False
+
+
 class Sim:
     """Batched Crazyflie simulator: n_worlds independent worlds of n_drones drones each.
 
@@ -53,7 +61,8 @@ class Sim:
             over n devices of the `device` platform (n_worlds must divide evenly).
         step_kernel: how the step runs: "xla" (XLA's kernels), "pallas" (the whole `step(n)` as
             one fused Triton kernel, `sim/fused.py`: one NVIDIA GPU, built-in stages; a pipeline
-            with a user stage falls back to "xla"), or "auto": "pallas" on one GPU, else "xla".
+            with a user stage falls back to "xla"), or "auto": "pallas" on one NVIDIA GPU, else
+            "xla". Pass "xla" on a GPU whose Triton compiler rejects the kernel.
     """
 
     def __init__(
@@ -125,7 +134,7 @@ class Sim:
         choices = ("auto", "xla", "pallas")
         if step_kernel not in choices:
             raise ConfigError(f"step_kernel must be one of {choices}, got {step_kernel!r}")
-        one_gpu = self.device.platform == "gpu" and len(self.devices) == 1
+        one_gpu = len(self.devices) == 1 and _is_cuda(self.device)
         if step_kernel == "pallas" and not one_gpu:
             got = f"{len(self.devices)} {self.device.platform} device(s)"
             raise ConfigError(f"step_kernel='pallas' needs exactly one NVIDIA GPU, got {got}")

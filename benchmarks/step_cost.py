@@ -2,7 +2,8 @@
 
     python benchmarks/step_cost.py [--device gpu] [--worlds 4096] [--dump FILE]
 
-Prints one JSON line per configuration. Read from XLA itself, not timed:
+Prints one JSON line per configuration, of the XLA step (`step_kernel="xla"`: the fused GPU step is
+one kernel per call by construction). Read from XLA itself, not timed:
 - `kernels_per_sim_step`: fusions/custom calls inside the scan body (each is at least one GPU
   kernel launch, each reads its inputs from and writes its outputs to device memory);
 - `bytes_per_drone_step1`: XLA's own `bytes accessed` of a whole step(1), divided by the number
@@ -53,7 +54,7 @@ def step_cost(dynamics: str, control: str, integrator: str, n_worlds: int, devic
     trip count), so traffic and flops come from step(1): one step, plus the call's fixed work.
     """
     sim = Sim(n_worlds=n_worlds, n_drones=1, drone=DRONE, dynamics=dynamics, control=control,
-              integrator=integrator, device=device)  # fmt: skip
+              integrator=integrator, device=device, step_kernel="xla")  # fmt: skip
     _set_cmd(sim, control, _hover_cmd(control, n_worlds, 1, dynamics))
     hlo1, one = _compiled(sim, 1)
     hlo2, _ = _compiled(sim, 2)
@@ -85,7 +86,8 @@ def main() -> None:
         emit(rec)
         if args.dump and i == 0:
             sim = Sim(
-                n_worlds=args.worlds, drone=DRONE, dynamics=dyn, control=ctrl, integrator=integ, device=args.device
+                n_worlds=args.worlds, drone=DRONE, dynamics=dyn, control=ctrl, integrator=integ, device=args.device,
+                step_kernel="xla",
             )
             with open(args.dump, "w") as f:
                 f.write(sim.build_step_fn().lower(sim.data, n_steps=2).compile().as_text())

@@ -49,7 +49,7 @@ def fused_twins(stages: tuple[StageFn, ...], finalize: StageFn) -> tuple[tuple[S
 
 
 def _lane_tree(data: SimData) -> tuple:
-    """The parts of split `data` a kernel instance holds per drone."""
+    """State, controller memories, parameters and step counters: what the kernel holds per drone."""
     return data.states, data.controls, data.params, data.core.steps
 
 

@@ -20,6 +20,7 @@ a GPU rollout works and differentiates the XLA loop.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from collections.abc import Callable
@@ -86,8 +87,105 @@ def _unpack(get: Callable[[int], jax.Array], rest: tuple[int, ...]) -> object:
     return tuple(tuple(get(i * cols + j) for j in range(cols)) for i in range(rows))
 
 
-def _components(rest: tuple[int, ...]) -> int:
-    return math.prod(rest)
+@dataclasses.dataclass(frozen=True)
+class _Layout:
+    """Where each leaf of `_lane_tree(data)` lives: as (W * D, k) rows outside, as k lanes inside.
+
+    Leaf i is `(W, D, *rests[i])` (or `(W, 1)`: step counters); its k = sizes[i] components are
+    lanes starts[i] ... starts[i] + k - 1 of the kernel's flat lane list.
+    """
+
+    treedef: jax.tree_util.PyTreeDef
+    rests: tuple[tuple[int, ...], ...]
+    dtypes: tuple[jnp.dtype, ...]
+    n_worlds: int
+    n_drones: int
+
+    @property
+    def sizes(self) -> list[int]:
+        return [math.prod(rest) for rest in self.rests]
+
+    @property
+    def starts(self) -> list[int]:
+        return [int(x) for x in np.cumsum([0, *self.sizes[:-1]])]
+
+    @property
+    def n(self) -> int:
+        return self.n_worlds * self.n_drones
+
+    @property
+    def n_pad(self) -> int:
+        return -(-self.n // BLOCK) * BLOCK
+
+    def lane_avals(self) -> list[jax.ShapeDtypeStruct]:
+        return [
+            jax.ShapeDtypeStruct((BLOCK,), dt) for dt, k in zip(self.dtypes, self.sizes, strict=True) for _ in range(k)
+        ]
+
+    def tree(self, lanes: list[jax.Array]) -> tuple:
+        """The lane tree `sim.soa`'s stages expect, from the flat lane list."""
+        parts = [_unpack(lambda c, o=o: lanes[o + c], rest) for o, rest in zip(self.starts, self.rests, strict=True)]
+        return self.treedef.unflatten(parts)
+
+    def per_leaf(self, per_lane: list[bool]) -> list[bool]:
+        """Per leaf: is any of its lanes flagged."""
+        return [any(per_lane[o : o + k]) for o, k in zip(self.starts, self.sizes, strict=True)]
+
+    def to_rows(self, leaf: jax.Array) -> jax.Array:
+        """`leaf` as (n_pad, k) rows, per-world leaves broadcast to every drone."""
+        w, d = self.n_worlds, self.n_drones
+        rows = jnp.broadcast_to(leaf, (w, d, *leaf.shape[2:])).reshape(self.n, -1)
+        return rows if self.n_pad == self.n else jnp.pad(rows, ((0, self.n_pad - self.n), (0, 0)), mode="edge")
+
+    def from_rows(self, rows: jax.Array, like: jax.Array) -> jax.Array:
+        """(n_pad, k) rows back to `like`'s shape; a per-world leaf from each world's first drone."""
+        full = rows[: self.n].reshape(self.n_worlds, self.n_drones, *like.shape[2:])
+        return full[:, : like.shape[1]]
+
+
+def _written_lanes(run: StageFn, data: SimData, layout: _Layout) -> list[bool]:
+    """Which lanes one sim step writes, from an abstract trace (the loop carries only those)."""
+    written: list[bool] = []
+
+    def probe(lanes: list[jax.Array]) -> None:
+        new = run(_with_lanes(data, layout.tree(lanes)))
+        written.extend(a is not b for a, b in zip(jax.tree.leaves(_lane_tree(new)), lanes, strict=True))
+
+    jax.eval_shape(probe, layout.lane_avals())
+    return written
+
+
+def _kernel_body(
+    run: StageFn, final: StageFn, data: SimData, layout: _Layout, n_steps: int
+) -> tuple[Callable[[list[jax.Array]], list[jax.Array]], list[bool]]:
+    """`(lanes) -> stored lanes + derivative lanes` of one block, and which leaves are stored.
+
+    The loop carries the lanes a step writes; the others (parameters, untouched commands) are
+    loop invariants. A leaf is stored back whole when the loop writes any of its components.
+    """
+    written = _written_lanes(run, data, layout)
+    stored = layout.per_leaf(written)
+
+    def body(lanes: list[jax.Array]) -> list[jax.Array]:
+        def merge(carry: list[jax.Array]) -> SimData:
+            it = iter(carry)
+            full = [next(it) if wr else lane for lane, wr in zip(lanes, written, strict=True)]
+            return _with_lanes(data, layout.tree(full))
+
+        def one_step(_: int, carry: list[jax.Array]) -> list[jax.Array]:
+            new = jax.tree.leaves(_lane_tree(run(merge(carry))))
+            return [lane for lane, wr in zip(new, written, strict=True) if wr]
+
+        carry = [lane for lane, wr in zip(lanes, written, strict=True) if wr]
+        carry = one_step(0, carry) if n_steps == 1 else jax.lax.fori_loop(0, n_steps, one_step, carry)
+        state = merge(carry)
+        out = jax.tree.leaves(_lane_tree(state))
+        kept = [
+            out[o + c] for o, k, st in zip(layout.starts, layout.sizes, stored, strict=True) if st for c in range(k)
+        ]
+        return kept + jax.tree.leaves(final(state).states_deriv)
+
+    return body, stored
 
 
 def make_fused_advance(
@@ -112,98 +210,43 @@ def make_fused_advance(
         w, d = data.core.n_worlds, data.core.n_drones
         if any(leaf.dtype == jnp.bool_ or leaf.shape[:2] not in ((w, d), (w, 1)) for leaf in leaves):
             return fallback(data, n_steps)
-        n = w * d
-        n_pad = -(-n // BLOCK) * BLOCK
-        rests = [leaf.shape[2:] for leaf in leaves]
-        sizes = [_components(rest) for rest in rests]
-        starts = [int(x) for x in np.cumsum([0, *sizes[:-1]])]  # first lane of each leaf
-        # One flat list of lanes (every component of every leaf) and the tree `sim.soa` expects.
-        lane_avals = [
-            jax.ShapeDtypeStruct((BLOCK,), leaf.dtype) for leaf in leaves for _ in range(_components(leaf.shape[2:]))
-        ]
-
-        def split_tree(lanes: list[jax.Array]) -> tuple:
-            parts = [_unpack(lambda c, o=o: lanes[o + c], rest) for o, rest in zip(starts, rests, strict=True)]
-            return treedef.unflatten(parts)
-
-        def flat(tree: tuple) -> list[jax.Array]:
-            return jax.tree.leaves(tree)
-
-        # Which lanes a sim step writes (the loop carries those), from one abstract trace:
-        # parameters and untouched commands stay loop invariants.
-        written: list[bool] = []
-
-        def probe(lanes: list[jax.Array]) -> None:
-            new = run(_with_lanes(data, split_tree(lanes)))
-            written.extend(a is not b for a, b in zip(flat(_lane_tree(new)), lanes, strict=True))
-
-        jax.eval_shape(probe, lane_avals)
-        # A leaf is stored back whole when the loop writes any of its components.
-        stored = [any(written[o : o + k]) for o, k in zip(starts, sizes, strict=True)]
-
-        def body(lanes: list[jax.Array]) -> list[jax.Array]:
-            def merge(carry: list[jax.Array]) -> SimData:
-                it = iter(carry)
-                full = [next(it) if wr else lane for lane, wr in zip(lanes, written, strict=True)]
-                return _with_lanes(data, split_tree(full))
-
-            def one_step(_: int, carry: list[jax.Array]) -> list[jax.Array]:
-                new = flat(_lane_tree(run(merge(carry))))
-                return [lane for lane, wr in zip(new, written, strict=True) if wr]
-
-            carry = [lane for lane, wr in zip(lanes, written, strict=True) if wr]
-            carry = one_step(0, carry) if n_steps == 1 else jax.lax.fori_loop(0, n_steps, one_step, carry)
-            state = merge(carry)
-            out = flat(_lane_tree(state))
-            kept = [out[o + c] for o, k, st in zip(starts, sizes, stored, strict=True) if st for c in range(k)]
-            return kept + flat(final(state).states_deriv)
-
-        lanes_used = _used_inputs(body, lane_avals)
-        passed = [any(lanes_used[o : o + k]) for o, k in zip(starts, sizes, strict=True)]  # leaves the kernel reads
+        layout = _Layout(treedef, tuple(leaf.shape[2:] for leaf in leaves), tuple(x.dtype for x in leaves), w, d)
+        body, stored = _kernel_body(run, final, data, layout, n_steps)
+        passed = layout.per_leaf(_used_inputs(body, layout.lane_avals()))  # leaves the kernel reads
+        old_deriv, deriv_def = jax.tree.flatten(data.states_deriv)
+        out_like = [leaf for leaf, st in zip(leaves, stored, strict=True) if st] + old_deriv
+        out_sizes = [math.prod(x.shape[2:]) for x in out_like]
 
         def kernel(*refs: object) -> None:
-            in_refs = iter(refs[: sum(passed)])
-            out_refs = refs[sum(passed) :]
+            in_refs, out_refs = iter(refs[: sum(passed)]), refs[sum(passed) :]
             lanes = []
-            for leaf, k, p in zip(leaves, sizes, passed, strict=True):
+            for dtype, k, p in zip(layout.dtypes, layout.sizes, passed, strict=True):
                 ref = next(in_refs) if p else None
-                lanes += [ref[:, c] if p else jnp.zeros((BLOCK,), leaf.dtype) for c in range(k)]
+                lanes += [ref[:, c] if p else jnp.zeros((BLOCK,), dtype) for c in range(k)]
             values = iter(body(lanes))
             for ref, k in zip(out_refs, out_sizes, strict=True):
                 for c in range(k):
                     ref[:, c] = next(values)
 
-        def to_rows(leaf: jax.Array, k: int) -> jax.Array:
-            rows = jnp.broadcast_to(leaf, (w, d, *leaf.shape[2:])).reshape(n, k)
-            return rows if n_pad == n else jnp.pad(rows, ((0, n_pad - n), (0, 0)), mode="edge")
-
-        deriv_fields = jax.eval_shape(lambda ls: final(_with_lanes(data, split_tree(ls))).states_deriv, lane_avals)
-        out_leaves = [(leaf, k) for leaf, k, st in zip(leaves, sizes, stored, strict=True) if st]
-        deriv_parts = jax.tree.leaves(deriv_fields, is_leaf=lambda x: isinstance(x, tuple))
-        out_sizes = [k for _, k in out_leaves] + [len(part) for part in deriv_parts]
-        out_dtypes = [leaf.dtype for leaf, _ in out_leaves] + [part[0].dtype for part in deriv_parts]
-
         outs = pl.pallas_call(
             kernel,
-            out_shape=[jax.ShapeDtypeStruct((n_pad, k), dt) for k, dt in zip(out_sizes, out_dtypes, strict=True)],
-            grid=(n_pad // BLOCK,),
-            in_specs=[pl.BlockSpec((BLOCK, k), lambda i: (i, 0)) for k, p in zip(sizes, passed, strict=True) if p],
+            out_shape=[
+                jax.ShapeDtypeStruct((layout.n_pad, k), x.dtype) for k, x in zip(out_sizes, out_like, strict=True)
+            ],
+            grid=(layout.n_pad // BLOCK,),
+            in_specs=[
+                pl.BlockSpec((BLOCK, k), lambda i: (i, 0)) for k, p in zip(layout.sizes, passed, strict=True) if p
+            ],
             out_specs=[pl.BlockSpec((BLOCK, k), lambda i: (i, 0)) for k in out_sizes],
             interpret=interpret,
             compiler_params=None if interpret else _compiler_params(),
             name="fused_sim_step",
-        )(*[to_rows(leaf, k) for leaf, k, p in zip(leaves, sizes, passed, strict=True) if p])
-
-        def back(rows: jax.Array, like: jax.Array) -> jax.Array:
-            full = rows[:n].reshape(w, d, *like.shape[2:])
-            return full[:, : like.shape[1]]
+        )(*[layout.to_rows(leaf) for leaf, p in zip(leaves, passed, strict=True) if p])
 
         outs = iter(outs)
-        new_leaves = [back(next(outs), leaf) if st else leaf for leaf, st in zip(leaves, stored, strict=True)]
-        new = _with_lanes(data, treedef.unflatten(new_leaves))
-        old_deriv, deriv_def = jax.tree.flatten(data.states_deriv)
-        deriv = deriv_def.unflatten([back(rows, like) for rows, like in zip(outs, old_deriv, strict=True)])
-        return new.replace(states_deriv=deriv)
+        new_leaves = [layout.from_rows(next(outs), x) if st else x for x, st in zip(leaves, stored, strict=True)]
+        deriv = deriv_def.unflatten([layout.from_rows(rows, like) for rows, like in zip(outs, old_deriv, strict=True)])
+        return _with_lanes(data, treedef.unflatten(new_leaves)).replace(states_deriv=deriv)
 
     return advance
 

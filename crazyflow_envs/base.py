@@ -51,6 +51,8 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
         jax_outputs: return JAX arrays instead of NumPy (for JAX-native training).
         device: "cpu" or "gpu".
         devices: None (one device) or the number / list of devices to shard the envs over.
+        step_kernel: the sim's step: "auto" (the fused GPU kernel on one NVIDIA GPU, else XLA),
+            "xla" or "pallas" (see `sim.Sim`).
         render_mode: None or "rgb_array".
         **ranges: overrides of the task's reset ranges (see the task's env card).
 
@@ -77,6 +79,7 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
         jax_outputs: bool = False,
         device: str = "cpu",
         devices: int | list | None = None,
+        step_kernel: str = "auto",
         render_mode: str | None = None,
         **ranges: Any,
     ) -> None:
@@ -105,7 +108,7 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
         self.sim = Sim(
             n_worlds=self.num_envs, n_drones=1, drone=drone, dynamics=dynamics, control=control,
             integrator=integrator, freq=sim_freq, state_freq=min(self.freq, 100) if control == "state" else 100,
-            attitude_freq=attitude_freq, device=device, devices=devices,
+            attitude_freq=attitude_freq, device=device, devices=devices, step_kernel=step_kernel,
         )  # fmt: skip
         self._add_randomizers(randomize_params or {})
         self.cfg = core.EnvConfig(

@@ -84,6 +84,8 @@ class BatchedSwarmEnv:
         autoreset: reset finished worlds in the same step.
         device: "cpu" or "gpu".
         devices: None (one device) or the number / list of devices to shard the worlds over.
+        step_kernel: the sim's step: "auto" (the fused GPU kernel on one NVIDIA GPU, else XLA),
+            "xla" or "pallas" (see `sim.Sim`).
         seed: seed of the first reset when `reset` gets none.
 
     """
@@ -97,7 +99,8 @@ class BatchedSwarmEnv:
         success_radius: float = 0.1, success_speed: float = 0.25, hold_time: float = 0.5,
         max_slot_error: float = 3.0, start_speed: tuple[float, float] = (0.4, 0.2),
         action_scale: ActionScale | None = None, autoreset: bool = True,
-        device: str = "cpu", devices: int | list | None = None, seed: int | None = None,
+        device: str = "cpu", devices: int | list | None = None, step_kernel: str = "auto",
+        seed: int | None = None,
     ) -> None:  # fmt: skip
         self.num_worlds = _positive_int(num_worlds, "num_worlds")
         self.n_drones = _positive_int(n_drones, "n_drones")
@@ -114,7 +117,7 @@ class BatchedSwarmEnv:
         self.sim = Sim(
             n_worlds=self.num_worlds, n_drones=self.n_drones, drone=drone, dynamics=dynamics, control=control,
             integrator=integrator, freq=sim_freq, state_freq=min(self.freq, 100) if control == "state" else 100,
-            attitude_freq=attitude_freq, device=device, devices=devices,
+            attitude_freq=attitude_freq, device=device, devices=devices, step_kernel=step_kernel,
         )  # fmt: skip
         weights = dict(core.DEFAULT_WEIGHTS)
         for k, v in (reward_weights or {}).items():

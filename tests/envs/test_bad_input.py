@@ -118,3 +118,15 @@ def test_bad_constructor_arguments(kwargs, match):
 def test_single_env_rejects_batch_arguments():
     with pytest.raises(ValueError, match="num_envs"):
         gymnasium.make("DroneReachPos-v0", num_envs=3)
+
+
+def test_step_kernel_reaches_the_sim():
+    from crazyflow_envs.swarm import BatchedSwarmEnv
+
+    vec = gymnasium.make_vec("DroneReachPos-v0", num_envs=2, step_kernel="xla")
+    assert vec.unwrapped.sim.step_kernel == "xla"
+    vec.close()
+    with pytest.raises(ValueError, match="step_kernel must be one of"):
+        gymnasium.make_vec("DroneReachPos-v0", num_envs=2, step_kernel="triton")
+    with pytest.raises(ValueError, match="step_kernel must be one of"):
+        BatchedSwarmEnv(1, 2, step_kernel="cuda")

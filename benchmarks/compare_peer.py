@@ -162,9 +162,12 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="4096 worlds and two latency configs only")
     ap.add_argument("--rounds", type=int, default=1, help="repeat the throughput and latency pairs this often")
     ap.add_argument("--out", type=Path, default=None, help="write raw records and ratios (JSON lines) here")
+    parts = ("steps", "latency", "cold", "rss")
+    ap.add_argument("--only", choices=parts, action="append", help="run only these parts (repeatable)")
     ns = ap.parse_args()
     started = datetime.datetime.now(datetime.UTC)
-    steps, latency, cold, rss = plan(ns.quick)
+    planned = dict(zip(parts, plan(ns.quick), strict=True))
+    steps, latency, cold, rss = (planned[p] if ns.only is None or p in ns.only else [] for p in parts)
     ours = Worker([*OURS, "--worker"], cwd=ROOT)
     peer = Worker([str(PEER_PY), "-c", PEER_WORKER, str(PEER_SCRIPT)], cwd=ROOT)
     records: list[dict] = []
@@ -172,7 +175,7 @@ def main() -> None:
     try:
         interleave(cold, lambda a: [child(OURS, a)], lambda a: [child([str(PEER_PY), str(PEER_SCRIPT)], a)], records)
         for r in range(ns.rounds):  # odd rounds flip the order within every pair once more
-            run_steps = steps if r % 2 == 0 else [steps[-1], *steps[:-1]]
+            run_steps = steps if r % 2 == 0 or not steps else [steps[-1], *steps[:-1]]
             interleave(run_steps, lambda c: ours.call("bench_sim_step", *c), lambda c: peer.call("bench_sim_step", *c),
                        records)  # fmt: skip
             interleave(latency if r % 2 == 0 else latency[::-1], lambda c: ours.call("bench_step_latency", *c),

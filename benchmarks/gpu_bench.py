@@ -1,8 +1,8 @@
 """GPU grid of the simulator and env benchmarks (the peer's `crazyflow_gpu_bench.py` grid, ours).
 
-python benchmarks/gpu_bench.py [deadline_s] [--quick] [--kernel auto|xla|pallas] [--no-env]
+python benchmarks/gpu_bench.py [deadline_s] [--quick] [--kernel auto|xla|pallas] [--no-env] [--control C]
 JSON lines; --quick: 1,048,576 worlds only; --kernel: `Sim(step_kernel=...)` (auto: the fused
-Pallas step on one GPU); --no-env: the simulator only.
+Pallas step on one GPU); --no-env: the simulator only; --control: that control mode's rows only.
 """
 
 from __future__ import annotations
@@ -33,12 +33,16 @@ GRID = [
 QUICK_GRID = [(dyn, ctrl, integ, [1048576], n) for dyn, ctrl, integ, _, n in GRID]
 
 
-def main(deadline_s: float, quick: bool = False, kernel: str = "auto", env: bool = True) -> None:
+def main(
+    deadline_s: float, quick: bool = False, kernel: str = "auto", env: bool = True, control: str | None = None
+) -> None:
     emit({"bench": "env", "jax": jax.__version__, "devices": [str(d) for d in jax.devices()]})
     Sim.__init__ = functools.partialmethod(Sim.__init__, device="gpu", step_kernel=kernel)
     st.TRIAL_S = 0.5
     deadline = time.time() + deadline_s
     for dyn, ctrl, integ, worlds, n_steps in QUICK_GRID if quick else GRID:
+        if control is not None and ctrl != control:
+            continue
         for w in worlds:
             if time.time() > deadline:
                 break
@@ -65,4 +69,5 @@ if __name__ == "__main__":
     if "--warps" in args:
         fused.NUM_WARPS = int(args[args.index("--warps") + 1])
     deadline = float(args[0]) if args and not args[0].startswith("--") else 300.0
-    main(deadline, quick="--quick" in args, kernel=kernel, env="--no-env" not in args)
+    control = args[args.index("--control") + 1] if "--control" in args else None
+    main(deadline, quick="--quick" in args, kernel=kernel, env="--no-env" not in args, control=control)

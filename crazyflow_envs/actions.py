@@ -69,9 +69,3 @@ def action_to_command(
     hover_rpm = rpm_for_thrust(p.thrust_coef, hover_thrust(p, dynamics) / 4)
     half = jnp.minimum(hover_rpm - p.rpm_min, p.rpm_max - hover_rpm)
     return hover_rpm + a * half
-
-
-def stage_command(data: SimData, cmd: jax.Array, control: Control) -> SimData:
-    """Write `cmd` into the staged command of the active control mode (pure counterpart of Sim.*_control)."""
-    ctrl = getattr(data.controls, control.value)
-    return data.replace(controls=data.controls.replace(**{control.value: ctrl.replace(staged_cmd=cmd)}))

@@ -16,10 +16,10 @@ import jax
 import jax.numpy as jnp
 
 from crazyflow_envs import transfer
-from crazyflow_envs.actions import ACTION_SIZE, ActionScale, action_to_command, stage_command
+from crazyflow_envs.actions import ACTION_SIZE, ActionScale, action_to_command
 from crazyflow_envs.tasks.task import Ranges, Task, TaskState, base_obs_space, is_finite
 from sim import Control, Dynamics
-from sim.state import SimData
+from sim.state import SimData, stage_command
 from sim.structs import pytree_dataclass
 
 NEXT_STEP, SAME_STEP = "NextStep", "SameStep"  # anything else: autoreset disabled

@@ -33,6 +33,7 @@ from jax.experimental import pallas as pl
 from sim import soa
 from sim.stages import StageFn
 from sim.state import SimData
+from sim.structs import changed_leaves
 
 #: Drones per kernel instance; with 4 warps of 32 threads, one drone per thread.
 BLOCK = 128
@@ -249,18 +250,6 @@ def make_fused_advance(
         return _with_lanes(data, treedef.unflatten(new_leaves)).replace(states_deriv=deriv)
 
     return advance
-
-
-def changed_leaves(advance: AdvanceFn, data: SimData, n_steps: int) -> tuple[bool, ...]:
-    """Per leaf of `data`: does `advance` hand back a new array (traced abstractly; nothing runs)."""
-    mask: list[bool] = []
-
-    def probe(d: SimData) -> None:
-        new = jax.tree.leaves(advance(d, n_steps))
-        mask.extend(a is not b for a, b in zip(new, jax.tree.leaves(d), strict=True))
-
-    jax.eval_shape(probe, data)
-    return tuple(mask)
 
 
 def with_xla_derivative(fused: AdvanceFn, xla: AdvanceFn) -> AdvanceFn:

@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from sim import packed_step
 from sim.config import (
     MAX_FLOAT32_FREQ,
     ROTOR_LEVEL_CONTROLS,
@@ -23,7 +24,7 @@ from sim.config import (
 from sim.params import check_drone, make_params
 from sim.sharding import place, select_devices
 from sim.stages import StageFn, clip_floor, increment_steps, is_due, make_control_stages, make_integrate_stage
-from sim.state import CMD_SIZE, SimData, make_controls, make_core, make_state, make_state_deriv
+from sim.state import CMD_SIZE, SimData, make_controls, make_core, make_state, make_state_deriv, stage_command
 from sim.step import ResetStageFn, StepFn, compile_reset, compile_step, make_refresh_deriv
 
 if TYPE_CHECKING:
@@ -110,7 +111,7 @@ class Sim:
             raise ConfigError(f"rng_key must be an int seed or a JAX key, got {rng_key!r}")
 
         self.default_data = self._place(self._make_data(rng_key))
-        self.data = self.default_data
+        self.data = self.default_data  # the setter also clears the packed state (see `data`)
         self.step_pipeline: dict[str, StageFn] = self._default_step_pipeline()
         self.reset_pipeline: dict[str, ResetStageFn] = {}
         self._closed = False
@@ -155,7 +156,11 @@ class Sim:
     def build_step_fn(self) -> StepFn:
         """Compose `step_pipeline` into the pure, jitted `(data, n_steps) -> data` used by `step`."""
         stages = tuple(self.step_pipeline.values())
+        data = self.data  # leave the packed form of the previous pipeline
         self._step = compile_step(stages, make_refresh_deriv(self.dynamics), self.step_kernel)
+        self._packs = len(self.devices) == 1 and self._n_worlds * self._n_drones <= packed_step.MAX_PACKED_DRONES
+        self._packed_step = packed_step.compile_packed_step(self._step.advance, self.control)
+        self.data = data  # and forget the packed specs of the old pipeline
         return self._step
 
     def build_reset_fn(self) -> Any:  # noqa: ANN401
@@ -206,12 +211,54 @@ class Sim:
 
     # Stepping -----------------------------------------------------------------------------------
 
+    @property
+    def data(self) -> SimData:
+        """The simulator's data (a pytree of `(n_worlds, n_drones, ...)` arrays); assign to replace it.
+
+        Small sims (up to `sim.packed_step.MAX_PACKED_DRONES` drones on one device) keep what the
+        step changes packed between steps and a command given as NumPy on the host until the next
+        step: reading `data` unpacks both, which costs one compiled call after a step.
+        """
+        if self._packed is not None and self._stale:
+            spec, buffers, loose = self._packed
+            self._data = packed_step.join(spec, self._data, buffers, loose)
+            self._stale = False  # the buffers stay valid: the next step starts from them
+        if self._pending_cmd is not None:
+            cmd, self._pending_cmd = self._pending_cmd, None
+            cmd = self._place(cmd) if isinstance(cmd, np.ndarray) else cmd
+            self._data = stage_command(self._data, cmd.astype(self._data.states.pos.dtype), self.control)
+            self._packed = None  # the buffers do not hold this command
+        return self._data
+
+    @data.setter
+    def data(self, value: SimData) -> None:
+        self._data = value
+        self._packed: tuple | None = None  # (PackedSpec, buffers, loose leaves) after a packed step
+        self._stale = False  # whether `_packed` is newer than `_data`
+        self._pending_cmd: np.ndarray | jax.Array | None = None  # a command not yet staged in `_data`
+        self._specs: dict[int, packed_step.PackedSpec] = {}  # per n_steps, for this data's structure
+
     def step(self, n_steps: int = 1) -> None:
         """Advance every world by `n_steps` sim steps of 1/freq s."""
         self._check_open()
         if isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
             raise ValueError(f"n_steps must be an integer >= 1, got {n_steps!r}")
-        self.data = self._step(self.data, n_steps=int(n_steps))
+        if not self._packs:
+            self.data = self._step(self.data, n_steps=int(n_steps))
+            return
+        n_steps = int(n_steps)
+        spec = self._specs.get(n_steps)
+        if spec is None:
+            spec = self._specs[n_steps] = packed_step.packed_spec(self._step.advance, self.control, self._data, n_steps)
+        if self._packed is not None and self._packed[0] is not spec:
+            self.data = self.data  # unpack under the old spec
+        if self._packed is None:
+            buffers, loose = packed_step.split(self._data, spec)
+        else:
+            buffers, loose = self._packed[1], self._packed[2]
+        cmd, self._pending_cmd = self._pending_cmd, None
+        buffers, loose = self._packed_step(buffers, loose, self._data, cmd, spec=spec, n_steps=n_steps)
+        self._packed, self._stale = (spec, buffers, loose), True
 
     def reset(self, mask: jax.Array | np.ndarray | None = None) -> None:
         """Return the worlds selected by the (n_worlds,) bool `mask` (all when None) to their defaults."""
@@ -269,17 +316,17 @@ class Sim:
         shape = tuple(getattr(cmd, "shape", np.shape(cmd)))
         if shape != expected:
             raise ValueError(f"cmd for {mode.value}_control must have shape {expected}, got {shape}")
-        dtype = self.data.states.pos.dtype
-        if isinstance(cmd, jax.Array):
-            cmd = cmd.astype(dtype)
-        else:
+        dtype = self._data.states.pos.dtype
+        if not isinstance(cmd, jax.Array):
             arr = np.asarray(cmd)
             if not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
                 raise ValueError(f"cmd for {mode.value}_control must be numeric, got dtype {arr.dtype}")
-            cmd = self._place(arr.astype(dtype))
-        ctrl = getattr(self.data.controls, mode.value)
-        controls = self.data.controls.replace(**{mode.value: ctrl.replace(staged_cmd=cmd)})
-        self.data = self.data.replace(controls=controls)
+            cmd = arr.astype(dtype)  # a copy: later changes to the caller's array do not leak in
+        if self._packs:  # staged by the next step, or when `data` is read
+            self._pending_cmd = cmd
+            return
+        cmd = self._place(cmd) if isinstance(cmd, np.ndarray) else cmd.astype(dtype)
+        self.data = stage_command(self.data, cmd, mode)
 
     # Scene, contacts, rendering (sim/scene.py, sim/mjx_scene.py, sim/render.py) ----------------
 

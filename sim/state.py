@@ -112,6 +112,12 @@ class SimData:
     core: SimCore
 
 
+def stage_command(data: SimData, cmd: jax.Array, control: Control) -> SimData:
+    """Write `cmd` into the staged command of the `control` mode (pure counterpart of Sim.*_control)."""
+    ctrl = getattr(data.controls, control.value)
+    return data.replace(controls=data.controls.replace(**{control.value: ctrl.replace(staged_cmd=cmd)}))
+
+
 def grid_positions(n_drones: int, spacing: float = 1.0) -> np.ndarray:
     """Start positions (n_drones, 3) on a 2-D grid in the z = 0 plane, nearest to the origin first."""
     side = int(np.ceil(np.sqrt(n_drones))) + 1

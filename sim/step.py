@@ -41,8 +41,8 @@ STEP_KERNELS = ("xla", "pallas", "interpret")
 
 
 @functools.cache
-def compile_step(stages: tuple[StageFn, ...], finalize: Callable[[SimData], SimData], kernel: str = "xla") -> StepFn:
-    """A jitted `(data, n_steps) -> data` running `stages` n_steps times, then `finalize` once.
+def make_advance(stages: tuple[StageFn, ...], finalize: Callable[[SimData], SimData], kernel: str = "xla") -> StepFn:
+    """The pure `(data, n_steps) -> data` that `compile_step` jits: `stages` n_steps times, then `finalize`.
 
     `kernel` is one of `STEP_KERNELS`; a pipeline with a user stage always runs on XLA.
     """
@@ -54,29 +54,45 @@ def compile_step(stages: tuple[StageFn, ...], finalize: Callable[[SimData], SimD
             data = stage(data)
         return data
 
+    # The derivative is refreshed after the loop only, so the loop carries no buffers that nothing
+    # inside it reads.
     def xla_advance(data: SimData, n_steps: int) -> SimData:
         once = run_stages(data)
         if n_steps > 1:
             once = _scan_variant(run_stages, data, once, n_steps)
         return finalize(once)
 
-    advance = xla_advance
+    inner = xla_advance
     if kernel != "xla":
-        advance = fused_advance(stages, finalize, xla_advance, interpret=kernel == "interpret") or xla_advance
+        inner = fused_advance(stages, finalize, xla_advance, interpret=kernel == "interpret") or xla_advance
 
-    # Leaf positions each (structure, n_steps) changes, recorded while tracing (see `_variant_mask`).
+    def advance(data: SimData, n_steps: int) -> SimData:
+        out = inner(data, n_steps)
+        return out.replace(core=out.core.replace(mjx_synced=jnp.array(False)))
+
+    return advance
+
+
+@functools.cache
+def compile_step(stages: tuple[StageFn, ...], finalize: Callable[[SimData], SimData], kernel: str = "xla") -> StepFn:
+    """A jitted `(data, n_steps) -> data` running `stages` n_steps times, then `finalize` once.
+
+    `kernel` is one of `STEP_KERNELS`; a pipeline with a user stage always runs on XLA.
+    """
+    advance = make_advance(stages, finalize, kernel)
+
+    # Leaf positions each (structure, n_steps) changes, recorded while tracing `step_changed`.
     changed: dict[tuple, tuple[bool, ...]] = {}
 
     # n_steps is static: loops like an env's substeps call it with one value over and over, and a
-    # static length lets XLA specialise the loop. The derivative is refreshed after the loop only,
-    # so the loop carries no buffers that nothing inside it reads.
+    # static length lets XLA specialise the loop.
     @functools.partial(jax.jit, static_argnames="n_steps")
     def step_changed(data: SimData, n_steps: int = 1) -> list[jax.Array]:
         once = advance(data, n_steps)
-        once = once.replace(core=once.core.replace(mjx_synced=jnp.array(False)))
         leaves, treedef = jax.tree.flatten(data)
         new_leaves, new_def = jax.tree.flatten(once)
-        assert new_def == treedef, "step stages must keep the structure of SimData"
+        if new_def != treedef:
+            raise ValueError(f"step stages must keep the structure of SimData: got {new_def}, expected {treedef}")
         mask = tuple(a is not b for a, b in zip(new_leaves, leaves, strict=True))
         changed[(treedef, n_steps)] = mask
         return [leaf for leaf, m in zip(new_leaves, mask, strict=True) if m]
@@ -93,6 +109,7 @@ def compile_step(stages: tuple[StageFn, ...], finalize: Callable[[SimData], SimD
 
     step._cache_size = step_changed._cache_size  # type: ignore[attr-defined]
     step.lower = step_changed.lower  # type: ignore[attr-defined]
+    step.advance = advance  # type: ignore[attr-defined]
     return step
 
 

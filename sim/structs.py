@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from typing import Any, TypeVar
 
 import jax
@@ -29,3 +30,15 @@ def pytree_dataclass(cls: type[T]) -> type[T]:
 def static_field(**kwargs: Any) -> Any:  # noqa: ANN401
     """A dataclass field that JAX treats as static metadata instead of an array leaf."""
     return dataclasses.field(metadata={"static": True}, **kwargs)
+
+
+def changed_leaves(fn: Callable[[Any, int], Any], tree: Any, n_steps: int) -> tuple[bool, ...]:  # noqa: ANN401
+    """Per leaf of `tree`: does `fn(tree, n_steps)` hand back a new array (traced abstractly; nothing runs)."""
+    mask: list[bool] = []
+
+    def probe(t: Any) -> None:  # noqa: ANN401
+        new = jax.tree.leaves(fn(t, n_steps))
+        mask.extend(a is not b for a, b in zip(new, jax.tree.leaves(t), strict=True))
+
+    jax.eval_shape(probe, tree)
+    return tuple(mask)

@@ -21,13 +21,13 @@ import jax
 import jax.numpy as jnp
 
 from crazyflow_envs import transfer
-from crazyflow_envs.actions import ACTION_SIZE, ActionScale, action_to_command, stage_command
+from crazyflow_envs.actions import ACTION_SIZE, ActionScale, action_to_command
 from crazyflow_envs.swarm.formation import assign_slots, draw_slots
 from crazyflow_envs.swarm.observe import observe
 from sim import Control, Dynamics
 from sim.collision import floor_contact, pair_distances, sphere_centers
 from sim.rotation import quat_to_matrix
-from sim.state import SimData
+from sim.state import SimData, stage_command
 from sim.structs import pytree_dataclass
 
 #: Reward-term weights; override any of them with `reward_weights`.

@@ -233,15 +233,19 @@ def test_step_pipeline_is_editable():
     assert float(sim.data.states.pos[0, 0, 2]) < -0.02  # falls through the floor without the clip
 
 
-def test_a_second_sim_does_not_recompile():
-    a = Sim(n_worlds=3, control="attitude", dynamics="so_rpy", integrator="rk4")
+@pytest.mark.parametrize("n_worlds", [3, 300])  # packed small-batch step, and the plain one
+def test_a_second_sim_does_not_recompile(n_worlds):
+    a = Sim(n_worlds=n_worlds, control="attitude", dynamics="so_rpy", integrator="rk4")
     a.step(7)
-    size = a._step._cache_size()
-    b = Sim(n_worlds=3, control="attitude", dynamics="so_rpy", integrator="rk4")
-    assert b._step is a._step
+    a.data.states.pos.block_until_ready()
+    sizes = a._step._cache_size(), a._packed_step._cache_size()
+    assert sum(sizes) >= 1
+    b = Sim(n_worlds=n_worlds, control="attitude", dynamics="so_rpy", integrator="rk4")
+    assert b._step is a._step and b._packed_step is a._packed_step
     b.step(7)
-    assert b._step._cache_size() == size
-    c = Sim(n_worlds=3, control="attitude", dynamics="so_rpy", integrator="euler")
+    b.data.states.pos.block_until_ready()
+    assert (b._step._cache_size(), b._packed_step._cache_size()) == sizes
+    c = Sim(n_worlds=n_worlds, control="attitude", dynamics="so_rpy", integrator="euler")
     assert c._step is not a._step
 
 

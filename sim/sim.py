@@ -23,9 +23,17 @@ from sim.config import (
 )
 from sim.params import check_drone, make_params
 from sim.sharding import place, select_devices
-from sim.stages import StageFn, clip_floor, increment_steps, is_due, make_control_stages, make_integrate_stage
+from sim.stages import (
+    StageFn,
+    clip_floor,
+    increment_steps,
+    is_due,
+    make_control_stages,
+    make_integrate_stage,
+    make_refresh_deriv,
+)
 from sim.state import CMD_SIZE, SimData, make_controls, make_core, make_state, make_state_deriv, stage_command
-from sim.step import ResetStageFn, StepFn, compile_reset, compile_step, make_refresh_deriv
+from sim.step import ResetStageFn, StepFn, compile_reset, compile_step
 
 if TYPE_CHECKING:
     import mujoco

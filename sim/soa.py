@@ -3,10 +3,11 @@
 The public `SimData` keeps the component axis last, `(W, D, 3)` and so on. A GPU kernel that keeps
 a drone's state in registers needs every component as its own array (lane) instead: the fused
 kernel loads each component of the state, the controller memories and the parameters as one lane
-per drone of its block, runs the stages below on tuples of such lanes, and stores what changed
-back into the public layout. The arithmetic follows `sim/dynamics.py`,
-`sim/integration.py`, `sim/control/mellinger.py` and `sim/stages.py` operation for operation;
-`tests/sim/test_fused.py` holds the two to the same results in float32 and float64.
+per drone of its block, runs the stages of `sim/stages.py` on tuples of such lanes through the
+kit `SOA` below, and stores what changed back into the public layout. The dynamics, integrators
+and Mellinger controller here follow `sim/dynamics.py`, `sim/integration.py` and
+`sim/control/mellinger.py` operation for operation; `tests/sim/test_fused.py` holds the two to
+the same results in float32 and float64.
 
 A tuple `Vec` stands for an array whose last axis is split; a tuple of tuples `Mat` for a split
 `(..., 3, 3)` matrix, `m[i][j]` being entry (i, j).
@@ -14,17 +15,16 @@ A tuple `Vec` stands for an array whose last axis is split; a tuple of tuples `M
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Callable, Sequence
 
 import jax
 import jax.numpy as jnp
 
 from sim.config import Dynamics, Integrator
-from sim.control.mellinger import MellingerParams, load_mellinger_params
-from sim.params import floor_clip_z, mixing_matrix
-from sim.stages import SOA_KEYS, StageFn, _due, increment_steps
-from sim.state import SimData, SimState, SimStateDeriv
+from sim.control.mellinger import MellingerParams
+from sim.params import mixing_matrix
+from sim.stages import ArrayKit, StageFn, twin
+from sim.state import SimState, SimStateDeriv
 
 Vec = tuple[jax.Array, ...]
 Mat = tuple[Vec, ...]
@@ -33,42 +33,7 @@ RPM_TO_RAD_S = 2.0 * jnp.pi / 60.0
 _MIX = mixing_matrix()
 
 
-def _gated(due: jax.Array | None, period: int, tick: StageFn, data: SimData) -> SimData:
-    """`sim.stages._gated` for lanes: skip the controller when no lane of the block is due.
-
-    Only the controller memories `tick` writes pass through the cond, so the others keep their
-    identity (the fused step neither carries nor stores them). `tick` selects per lane with `due`,
-    so the skip changes no result; `max` stands in for `any`, which Triton does not lower.
-    """
-    if due is None:
-        return tick(data)
-    leaves, treedef = jax.tree.flatten(data.controls)
-    written = [a is not b for a, b in zip(jax.tree.leaves(tick(data).controls), leaves, strict=True)]
-
-    def merge(sub: list[jax.Array]) -> object:
-        it = iter(sub)
-        return jax.tree.unflatten(treedef, [next(it) if w else leaf for leaf, w in zip(leaves, written, strict=True)])
-
-    def run(sub: list[jax.Array]) -> list[jax.Array]:
-        out = jax.tree.leaves(tick(data.replace(controls=merge(sub))).controls)
-        return [leaf for leaf, w in zip(out, written, strict=True) if w]
-
-    sub = [leaf for leaf, w in zip(leaves, written, strict=True) if w]
-    sub = jax.lax.cond(jnp.max(due.astype(jnp.int32)) > 0, run, lambda s: s, sub)
-    return data.replace(controls=merge(sub))
-
-
 # Small vector algebra on tuples -------------------------------------------------------------------
-
-
-def _where(due: jax.Array | None, new: Vec, old: Vec) -> Vec:
-    if due is None:
-        return tuple(new)
-    return tuple(jnp.where(due, a, b) for a, b in zip(new, old, strict=True))
-
-
-def _where1(due: jax.Array | None, new: jax.Array, old: jax.Array) -> jax.Array:
-    return new if due is None else jnp.where(due, new, old)
 
 
 def _cross(a: Vec, b: Vec) -> Vec:
@@ -365,10 +330,10 @@ INTEGRATORS = {
 
 
 def state2attitude(
-    pos: Vec, quat: Vec, vel: Vec, cmd: Vec, pos_err_i: Vec, g: MellingerParams, ctrl_freq: float
+    pos: Vec, quat: Vec, vel: Vec, cmd: Vec, pos_err_i: Vec, *, params: MellingerParams, ctrl_freq: float
 ) -> tuple[Vec, Vec]:
     """Per-component `sim.control.mellinger.state2attitude`: (roll, pitch, yaw, thrust), new integral."""
-    dt = 1.0 / ctrl_freq
+    g, dt = params, 1.0 / ctrl_freq
     e_p = tuple(cmd[i] - pos[i] for i in range(3))
     e_v = tuple(cmd[3 + i] - vel[i] for i in range(3))
     lim = g.pos_integral_limit
@@ -393,10 +358,10 @@ def state2attitude(
 
 def attitude2force_torque(
     quat: Vec, ang_vel: Vec, cmd: Vec, r_int: Vec, prev_w: Vec, prev_w_des: Vec, w_des: Vec,
-    g: MellingerParams, ctrl_freq: float,
+    *, params: MellingerParams, ctrl_freq: float,
 ) -> tuple[Vec, Vec]:  # fmt: skip
     """Per-component `sim.control.mellinger.attitude2force_torque`: (thrust, torques), new integral."""
-    dt = 1.0 / ctrl_freq
+    g, dt = params, 1.0 / ctrl_freq
     thrust = cmd[3]
     rot = quat_to_matrix(quat)
     rd = _euler_to_matrix(cmd[:3])
@@ -428,9 +393,9 @@ def attitude2force_torque(
     return ft, r_int
 
 
-def force_torque2rotor_vel(ft: Vec, g: MellingerParams) -> Vec:
-    """Per-component `sim.control.mellinger.attitude2force_torque`: (thrust, torques), new integral."""
-    thrust = ft[0]
+def force_torque2rotor_vel(ft: Vec, *, params: MellingerParams) -> Vec:
+    """Per-component `sim.control.mellinger.force_torque2rotor_vel`: thrust and torques -> rotor speeds [RPM]."""
+    g, thrust = params, ft[0]
     scaled = (ft[1] / g.arm_length, ft[2] / g.arm_length, ft[3] / g.yaw_torque_per_thrust)
     motor_force = tuple((thrust + m) / 4.0 for m in _mix_rows(scaled))
     motor_force = tuple(jnp.where(thrust == 0, 0.0, jnp.clip(f, g.thrust_min, g.thrust_max)) for f in motor_force)
@@ -438,182 +403,52 @@ def force_torque2rotor_vel(ft: Vec, g: MellingerParams) -> Vec:
     return tuple((-k1 + jnp.sqrt(jnp.maximum(k1 * k1 - 4 * k2 * (k0 - f), 0.0))) / (2 * k2) for f in motor_force)
 
 
-# Stages (sim/stages.py) ---------------------------------------------------------------------------
+# The kit the built-in stages run on (sim/stages.py) ----------------------------------------------
 
 
-@functools.cache
-def make_state_stage(drone: str, freq: int, state_freq: int) -> StageFn:
-    """Per-component `sim.stages.make_state_stage`."""
-    period = freq // state_freq
-
-    def state_stage(data: SimData) -> SimData:
-        gains = load_mellinger_params(drone)
-        ctrl, att = data.controls.state, data.controls.attitude
-        due = _due(data.core.steps, ctrl.steps, period)
-
-        def tick(data: SimData) -> SimData:
-            s = data.states
-            cmd = _where(due, ctrl.staged_cmd, ctrl.cmd)
-            rpyt, pos_err_i = state2attitude(s.pos, s.quat, s.vel, cmd, ctrl.pos_err_i, gains, state_freq)
-            new_ctrl = ctrl.replace(
-                cmd=cmd,
-                steps=_where1(due, data.core.steps, ctrl.steps),
-                pos_err_i=_where(due, pos_err_i, ctrl.pos_err_i),
-            )
-            new_att = att.replace(
-                staged_cmd=_where(due, rpyt, att.staged_cmd), ang_vel_des=_where(due, cmd[10:13], att.ang_vel_des)
-            )
-            return data.replace(controls=data.controls.replace(state=new_ctrl, attitude=new_att))
-
-        return _gated(due, period, tick, data)
-
-    return state_stage
+def _select(due: jax.Array | None, new: Vec | jax.Array, old: Vec | jax.Array) -> Vec | jax.Array:
+    if due is None:
+        return new
+    if isinstance(new, tuple):
+        return tuple(jnp.where(due, a, b) for a, b in zip(new, old, strict=True))
+    return jnp.where(due, new, old)
 
 
-@functools.cache
-def make_attitude_stage(drone: str, freq: int, attitude_freq: int) -> StageFn:
-    """Per-component `sim.stages.make_attitude_stage`."""
-    period = freq // attitude_freq
-
-    def attitude_stage(data: SimData) -> SimData:
-        gains = load_mellinger_params(drone)
-        ctrl, ft = data.controls.attitude, data.controls.force_torque
-        due = _due(data.core.steps, ctrl.steps, period)
-
-        def tick(data: SimData) -> SimData:
-            s = data.states
-            cmd = _where(due, ctrl.staged_cmd, ctrl.cmd)
-            force_torque, r_int = attitude2force_torque(
-                s.quat, s.ang_vel, cmd, ctrl.r_int_error, ctrl.prev_ang_vel, ctrl.prev_ang_vel_des, ctrl.ang_vel_des,
-                gains, attitude_freq,
-            )  # fmt: skip
-            new_ctrl = ctrl.replace(
-                cmd=cmd,
-                steps=_where1(due, data.core.steps, ctrl.steps),
-                r_int_error=_where(due, r_int, ctrl.r_int_error),
-                prev_ang_vel=_where(due, s.ang_vel, ctrl.prev_ang_vel),
-                prev_ang_vel_des=_where(due, ctrl.ang_vel_des, ctrl.prev_ang_vel_des),
-            )
-            new_ft = ft.replace(staged_cmd=_where(due, force_torque, ft.staged_cmd))
-            return data.replace(controls=data.controls.replace(attitude=new_ctrl, force_torque=new_ft))
-
-        return _gated(due, period, tick, data)
-
-    return attitude_stage
+def _where(cond: jax.Array, new: float | jax.Array, old: Vec) -> Vec:
+    return tuple(jnp.where(cond, new, x) for x in old)
 
 
-@functools.cache
-def make_attitude_commit_stage(freq: int, attitude_freq: int) -> StageFn:
-    """Per-component `sim.stages.make_attitude_commit_stage`."""
-    period = freq // attitude_freq
-
-    def attitude_commit_stage(data: SimData) -> SimData:
-        ctrl, p = data.controls.attitude, data.params
-        due = _due(data.core.steps, ctrl.steps, period)
-
-        def tick(data: SimData) -> SimData:
-            sc = ctrl.staged_cmd
-            thrust = jnp.clip(sc[3], 4 * p.thrust_min[0], 4 * p.thrust_max[0])
-            staged = (*sc[:3], thrust)
-            new_ctrl = ctrl.replace(cmd=_where(due, staged, ctrl.cmd), steps=_where1(due, data.core.steps, ctrl.steps))
-            return data.replace(controls=data.controls.replace(attitude=new_ctrl))
-
-        return _gated(due, period, tick, data)
-
-    return attitude_commit_stage
+def _put(v: Vec, i: int, x: jax.Array) -> Vec:
+    return (*v[:i], x, *v[i + 1 :])
 
 
-@functools.cache
-def make_force_torque_stage(drone: str, freq: int, force_torque_freq: int) -> StageFn:
-    """Per-component `sim.stages.make_force_torque_stage`."""
-    period = freq // force_torque_freq
-
-    def force_torque_stage(data: SimData) -> SimData:
-        gains = load_mellinger_params(drone)
-        ctrl, rotor = data.controls.force_torque, data.controls.rotor_vel
-        due = _due(data.core.steps, ctrl.steps, period)
-
-        def tick(data: SimData) -> SimData:
-            cmd = _where(due, ctrl.staged_cmd, ctrl.cmd)
-            rpm = force_torque2rotor_vel(cmd, gains)
-            new_ctrl = ctrl.replace(cmd=cmd, steps=_where1(due, data.core.steps, ctrl.steps))
-            new_rotor = rotor.replace(staged_cmd=_where(due, rpm, rotor.staged_cmd))
-            return data.replace(controls=data.controls.replace(force_torque=new_ctrl, rotor_vel=new_rotor))
-
-        return _gated(due, period, tick, data)
-
-    return force_torque_stage
+def _clip(v: Vec, lo: jax.Array, hi: jax.Array) -> Vec:
+    return tuple(jnp.clip(x, lo, hi) for x in v)
 
 
-def rotor_vel_stage(data: SimData) -> SimData:
-    """Per-component `sim.stages.rotor_vel_stage`."""
-    rotor, p = data.controls.rotor_vel, data.params
-    cmd = tuple(jnp.clip(x, p.rpm_min[0], p.rpm_max[0]) for x in rotor.staged_cmd)
-    return data.replace(controls=data.controls.replace(rotor_vel=rotor.replace(cmd=cmd)))
-
-
-@functools.cache
-def make_integrate_stage(dynamics: Dynamics, integrator: Integrator, freq: int) -> StageFn:
-    """Per-component `sim.stages.make_integrate_stage`."""
-    dyn, integrate, dt = DYNAMICS[dynamics], INTEGRATORS[integrator], 1.0 / freq
-
-    def integrate_stage(data: SimData) -> SimData:
-        c = data.controls
-        cmd = c.rotor_vel.cmd if dynamics == Dynamics.first_principles else c.attitude.cmd
-        params = data.params
-
-        return data.replace(states=integrate(data.states, lambda s: dyn(s, cmd, params), dt))
-
-    return integrate_stage
-
-
-@functools.cache
-def make_refresh_deriv(dynamics: Dynamics) -> StageFn:
-    """Per-component `sim.step.make_refresh_deriv`."""
-    dyn = DYNAMICS[dynamics]
-
-    def refresh_deriv(data: SimData) -> SimData:
-        c = data.controls
-        cmd = c.rotor_vel.cmd if dynamics == Dynamics.first_principles else c.attitude.cmd
-        return data.replace(states_deriv=dyn(data.states, cmd, data.params))
-
-    return refresh_deriv
-
-
-def clip_floor(data: SimData) -> SimData:
-    """Per-component `sim.stages.clip_floor`."""
-    s, z_min = data.states, floor_clip_z()
-    z = s.pos[2]
-    below = z < z_min
-    pos = (s.pos[0], s.pos[1], jnp.where(below, z_min, z))
-    return data.replace(states=s.replace(pos=pos, vel=tuple(jnp.where(below, 0.0, v) for v in s.vel)))
-
-
-_FACTORIES: dict[str, Callable[..., StageFn]] = {
-    "state": make_state_stage,
-    "attitude": make_attitude_stage,
-    "attitude_commit": make_attitude_commit_stage,
-    "force_torque": make_force_torque_stage,
-    "integrate": make_integrate_stage,
-    "refresh_deriv": make_refresh_deriv,
-}
-_FIXED: dict[str, StageFn] = {
-    "rotor_vel": rotor_vel_stage,
-    "clip_floor": clip_floor,
-    "increment_steps": increment_steps,
-}
+#: `sim.stages.ArrayKit` on tuples of per-drone lanes. `any_due` takes `max`, which Triton lowers
+#: where it does not lower `any`.
+SOA = ArrayKit(
+    take=lambda v, a, b: tuple(v[a:b]),
+    component=lambda v, i: v[i],
+    put=_put,
+    scalar=lambda x: x[0],
+    select=_select,
+    where=_where,
+    clip=_clip,
+    any_due=lambda due: jnp.max(due.astype(jnp.int32)) > 0,
+    dynamics=DYNAMICS,
+    integrators=INTEGRATORS,
+    state2attitude=state2attitude,
+    attitude2force_torque=attitude2force_torque,
+    force_torque2rotor_vel=force_torque2rotor_vel,
+)
 
 
 def soa_stages(stages: tuple[StageFn, ...]) -> tuple[StageFn, ...] | None:
     """The struct-of-arrays twins of `stages`, or None if any stage is not a built-in one."""
-    out = []
-    for stage in stages:
-        key = SOA_KEYS.get(stage)
-        if key is None:
-            return None
-        name, *args = key
-        out.append(_FACTORIES[name](*args) if name in _FACTORIES else _FIXED[name])
-    return tuple(out)
+    out = [twin(stage, SOA) for stage in stages]
+    return None if any(stage is None for stage in out) else tuple(out)
 
 
-__all__ = ["soa_stages"]
+__all__ = ["SOA", "soa_stages"]

@@ -1,19 +1,25 @@
 """Step stages: pure functions SimData -> SimData, built once per configuration.
 
+Every built-in stage is written once, in the operations of an `ArrayKit`: `AOS` (below) runs them
+on `SimData`'s own arrays, `(W, D, k)` with the component axis last (the XLA step); `sim.soa.SOA`
+on tuples of per-drone lanes, one array per component (the fused GPU kernel, `sim/fused.py`).
 Stage factories are cached on their (hashable) arguments, so two `Sim`s of the same configuration
-get the very same stage objects and therefore share one compiled step.
+get the very same stage objects and therefore share one compiled step; `twin(stage, kit)` builds
+the same stage for another kit.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 
 from sim.config import Control, Dynamics, Integrator
-from sim.control.mellinger import attitude2force_torque, force_torque2rotor_vel, load_mellinger_params, state2attitude
+from sim.control import mellinger
 from sim.dynamics import DYNAMICS
 from sim.integration import INTEGRATORS
 from sim.params import floor_clip_z
@@ -21,9 +27,69 @@ from sim.state import SimData
 
 StageFn = Callable[[SimData], SimData]
 
-#: Built-in stage object -> (factory name, *arguments) of its struct-of-arrays twin in `sim.soa`.
-#: `compile_step` takes the fast path only when every stage of the pipeline is listed here.
-SOA_KEYS: dict[StageFn, tuple] = {}
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class ArrayKit:
+    """The array operations the stages are written in, for one representation of `SimData`.
+
+    A vector is a `(W, D, k)` array (`AOS`) or a tuple of k lanes (`sim.soa.SOA`); a per-drone
+    scalar (a mass, a motor limit) is a `(W, D, 1)` array or one lane. `due` flags are `(W, 1)`
+    arrays or one lane, or None for a controller that runs at every sim step.
+
+    Attributes:
+        take: `take(v, a, b)`, components a ... b-1 of vector v (a vector).
+        component: `component(v, i)`, component i of v as a per-drone scalar.
+        put: `put(v, i, x)`, v with component i replaced by the per-drone scalar x.
+        scalar: a per-drone scalar parameter in the form arithmetic on components takes.
+        select: `select(due, new, old)`, per world: new where due, else old (vectors or scalars).
+        where: `where(cond, new, old)`, elementwise over vector `old`, cond a per-drone scalar.
+        clip: `clip(v, lo, hi)` of a vector between per-drone scalars.
+        any_due: whether any world of `due` is due (a traced boolean).
+        dynamics, integrators: the models and integrators of `sim.dynamics` / `sim.integration`.
+        state2attitude, attitude2force_torque, force_torque2rotor_vel: the Mellinger controller.
+    """
+
+    take: Callable[[Any, int, int], Any]
+    component: Callable[[Any, int], Any]
+    put: Callable[[Any, int, Any], Any]
+    scalar: Callable[[Any], Any]
+    select: Callable[[jax.Array | None, Any, Any], Any]
+    where: Callable[[jax.Array, Any, Any], Any]
+    clip: Callable[[Any, Any, Any], Any]
+    any_due: Callable[[jax.Array], jax.Array]
+    dynamics: Mapping[Dynamics, Callable]
+    integrators: Mapping[Integrator, Callable]
+    state2attitude: Callable
+    attitude2force_torque: Callable
+    force_torque2rotor_vel: Callable
+
+
+def _select(due: jax.Array | None, new: jax.Array, old: jax.Array) -> jax.Array:
+    """Select per world with a (W, 1) flag, broadcasting over the drone and component axes."""
+    if due is None:
+        return new
+    return jnp.where(due.reshape(due.shape + (1,) * (new.ndim - due.ndim)), new, old)
+
+
+def _put(v: jax.Array, i: int, x: jax.Array) -> jax.Array:
+    return v.at[..., i : i + 1].set(x)
+
+
+AOS = ArrayKit(
+    take=lambda v, a, b: v[..., a:b],
+    component=lambda v, i: v[..., i : i + 1],
+    put=_put,
+    scalar=lambda x: x,
+    select=_select,
+    where=jnp.where,
+    clip=jnp.clip,
+    any_due=jnp.any,
+    dynamics=DYNAMICS,
+    integrators=INTEGRATORS,
+    state2attitude=mellinger.state2attitude,
+    attitude2force_torque=mellinger.attitude2force_torque,
+    force_torque2rotor_vel=mellinger.force_torque2rotor_vel,
+)
 
 
 def is_due(sim_steps: jax.Array, last_tick: jax.Array, period: int) -> jax.Array:
@@ -31,98 +97,125 @@ def is_due(sim_steps: jax.Array, last_tick: jax.Array, period: int) -> jax.Array
     return (sim_steps - last_tick >= period) | (last_tick < 0)
 
 
-def _gated(due: jax.Array | None, period: int, tick: StageFn, data: SimData) -> SimData:
-    """Run `tick` only when some world is due; a controller that does not fire costs a compare."""
-    if due is None:
-        return tick(data)
-    # Only the controller memories pass through the cond: everything else keeps its identity, so
-    # the step can tell loop invariants (parameters) from what changes.
-    controls = jax.lax.cond(jnp.any(due), lambda c: tick(data.replace(controls=c)).controls, lambda c: c, data.controls)
-    return data.replace(controls=controls)
-
-
-def _where(due: jax.Array | None, new: jax.Array, old: jax.Array) -> jax.Array:
-    """Select per world with a (W, 1) flag, broadcasting over the drone and component axes.
-
-    `due` is None for a controller that ticks at every sim step: then there is nothing to select.
-    """
-    if due is None:
-        return new
-    return jnp.where(due.reshape(due.shape + (1,) * (new.ndim - due.ndim)), new, old)
-
-
 def _due(sim_steps: jax.Array, last_tick: jax.Array, period: int) -> jax.Array | None:
     """`is_due` inside a stage; None when the controller runs at the sim rate (always due)."""
     return None if period == 1 else is_due(sim_steps, last_tick, period)
 
 
-@functools.cache
-def make_state_stage(drone: str, freq: int, state_freq: int) -> StageFn:
+def _gated(kit: ArrayKit, due: jax.Array | None, tick: StageFn, data: SimData) -> SimData:
+    """Run `tick` only when some world is due; a controller that does not fire costs a compare.
+
+    Only the controller memories `tick` writes pass through the cond: everything else keeps its
+    identity, so the step can tell loop invariants (parameters, untouched commands) from what
+    changes. `tick` selects per world with `due` itself, so skipping it changes no result.
+    """
+    if due is None:
+        return tick(data)
+    leaves, treedef = jax.tree.flatten(data.controls)
+    written = [a is not b for a, b in zip(jax.tree.leaves(tick(data).controls), leaves, strict=True)]
+
+    def merge(sub: list[jax.Array]) -> Any:  # noqa: ANN401
+        it = iter(sub)
+        return jax.tree.unflatten(treedef, [next(it) if w else leaf for leaf, w in zip(leaves, written, strict=True)])
+
+    def run(sub: list[jax.Array]) -> list[jax.Array]:
+        out = jax.tree.leaves(tick(data.replace(controls=merge(sub))).controls)
+        return [leaf for leaf, w in zip(out, written, strict=True) if w]
+
+    sub = [leaf for leaf, w in zip(leaves, written, strict=True) if w]
+    sub = jax.lax.cond(kit.any_due(due), run, lambda s: s, sub)
+    return data.replace(controls=merge(sub))
+
+
+# How each built-in stage was made: stage -> (factory, arguments), for `twin`.
+_RECIPES: dict[StageFn, tuple[Callable[..., StageFn], tuple]] = {}
+
+
+def stage_factory(factory: Callable[..., StageFn]) -> Callable[..., StageFn]:
+    """Cache `factory(*args, kit)` on its arguments and record how each stage it builds was made."""
+    cached = functools.cache(factory)
+
+    @functools.wraps(factory)
+    def build(*args: Any, kit: ArrayKit = AOS) -> StageFn:  # noqa: ANN401
+        stage = cached(*args, kit)
+        _RECIPES.setdefault(stage, (build, args))
+        return stage
+
+    return build
+
+
+def twin(stage: StageFn, kit: ArrayKit) -> StageFn | None:
+    """`stage` built for `kit`, or None when `stage` is not a built-in one (a user stage)."""
+    recipe = _RECIPES.get(stage)
+    return None if recipe is None else recipe[0](*recipe[1], kit=kit)
+
+
+@stage_factory
+def make_state_stage(drone: str, freq: int, state_freq: int, kit: ArrayKit) -> StageFn:
     """Mellinger position stage at `state_freq` Hz, writing the attitude stage's staged command."""
     period = freq // state_freq
 
     def state_stage(data: SimData) -> SimData:
-        gains = load_mellinger_params(drone)  # looked up at trace time: float32 or float64 gains
+        gains = mellinger.load_mellinger_params(drone)  # looked up at trace time: float32 or float64 gains
         ctrl, att = data.controls.state, data.controls.attitude
         due = _due(data.core.steps, ctrl.steps, period)
 
         def tick(data: SimData) -> SimData:
             s = data.states
-            cmd = _where(due, ctrl.staged_cmd, ctrl.cmd)
-            rpyt, pos_err_i = state2attitude(
+            cmd = kit.select(due, ctrl.staged_cmd, ctrl.cmd)
+            rpyt, pos_err_i = kit.state2attitude(
                 s.pos, s.quat, s.vel, cmd, ctrl.pos_err_i, params=gains, ctrl_freq=state_freq
             )
             new_ctrl = ctrl.replace(
                 cmd=cmd,
-                steps=_where(due, data.core.steps, ctrl.steps),
-                pos_err_i=_where(due, pos_err_i, ctrl.pos_err_i),
+                steps=kit.select(due, data.core.steps, ctrl.steps),
+                pos_err_i=kit.select(due, pos_err_i, ctrl.pos_err_i),
             )
             new_att = att.replace(
-                staged_cmd=_where(due, rpyt, att.staged_cmd), ang_vel_des=_where(due, cmd[..., 10:13], att.ang_vel_des)
+                staged_cmd=kit.select(due, rpyt, att.staged_cmd),
+                ang_vel_des=kit.select(due, kit.take(cmd, 10, 13), att.ang_vel_des),
             )
             return data.replace(controls=data.controls.replace(state=new_ctrl, attitude=new_att))
 
-        return _gated(due, period, tick, data)
+        return _gated(kit, due, tick, data)
 
-    SOA_KEYS[state_stage] = ("state", drone, freq, state_freq)
     return state_stage
 
 
-@functools.cache
-def make_attitude_stage(drone: str, freq: int, attitude_freq: int) -> StageFn:
+@stage_factory
+def make_attitude_stage(drone: str, freq: int, attitude_freq: int, kit: ArrayKit) -> StageFn:
     """Mellinger attitude stage at `attitude_freq` Hz, writing the mixer's staged command."""
     period = freq // attitude_freq
 
     def attitude_stage(data: SimData) -> SimData:
-        gains = load_mellinger_params(drone)  # looked up at trace time: float32 or float64 gains
+        gains = mellinger.load_mellinger_params(drone)  # looked up at trace time: float32 or float64 gains
         ctrl, ft = data.controls.attitude, data.controls.force_torque
         due = _due(data.core.steps, ctrl.steps, period)
 
         def tick(data: SimData) -> SimData:
             s = data.states
-            cmd = _where(due, ctrl.staged_cmd, ctrl.cmd)
-            force_torque, r_int = attitude2force_torque(
+            cmd = kit.select(due, ctrl.staged_cmd, ctrl.cmd)
+            force_torque, r_int = kit.attitude2force_torque(
                 s.quat, s.ang_vel, cmd, ctrl.r_int_error, ctrl.prev_ang_vel, ctrl.prev_ang_vel_des, ctrl.ang_vel_des,
                 params=gains, ctrl_freq=attitude_freq,
             )  # fmt: skip
             new_ctrl = ctrl.replace(
                 cmd=cmd,
-                steps=_where(due, data.core.steps, ctrl.steps),
-                r_int_error=_where(due, r_int, ctrl.r_int_error),
-                prev_ang_vel=_where(due, s.ang_vel, ctrl.prev_ang_vel),
-                prev_ang_vel_des=_where(due, ctrl.ang_vel_des, ctrl.prev_ang_vel_des),
+                steps=kit.select(due, data.core.steps, ctrl.steps),
+                r_int_error=kit.select(due, r_int, ctrl.r_int_error),
+                prev_ang_vel=kit.select(due, s.ang_vel, ctrl.prev_ang_vel),
+                prev_ang_vel_des=kit.select(due, ctrl.ang_vel_des, ctrl.prev_ang_vel_des),
             )
-            new_ft = ft.replace(staged_cmd=_where(due, force_torque, ft.staged_cmd))
+            new_ft = ft.replace(staged_cmd=kit.select(due, force_torque, ft.staged_cmd))
             return data.replace(controls=data.controls.replace(attitude=new_ctrl, force_torque=new_ft))
 
-        return _gated(due, period, tick, data)
+        return _gated(kit, due, tick, data)
 
-    SOA_KEYS[attitude_stage] = ("attitude", drone, freq, attitude_freq)
     return attitude_stage
 
 
-@functools.cache
-def make_attitude_commit_stage(freq: int, attitude_freq: int) -> StageFn:
+@stage_factory
+def make_attitude_commit_stage(freq: int, attitude_freq: int, kit: ArrayKit) -> StageFn:
     """so_rpy* attitude stage: commit the staged command, thrust clipped to the motor range [N]."""
     period = freq // attitude_freq
 
@@ -131,84 +224,109 @@ def make_attitude_commit_stage(freq: int, attitude_freq: int) -> StageFn:
         due = _due(data.core.steps, ctrl.steps, period)
 
         def tick(data: SimData) -> SimData:
-            thrust = jnp.clip(ctrl.staged_cmd[..., 3:4], 4 * p.thrust_min, 4 * p.thrust_max)
-            staged = jnp.concatenate([ctrl.staged_cmd[..., :3], thrust], axis=-1)
-            new_ctrl = ctrl.replace(cmd=_where(due, staged, ctrl.cmd), steps=_where(due, data.core.steps, ctrl.steps))
+            lo, hi = 4 * kit.scalar(p.thrust_min), 4 * kit.scalar(p.thrust_max)
+            staged = kit.put(ctrl.staged_cmd, 3, jnp.clip(kit.component(ctrl.staged_cmd, 3), lo, hi))
+            new_ctrl = ctrl.replace(
+                cmd=kit.select(due, staged, ctrl.cmd), steps=kit.select(due, data.core.steps, ctrl.steps)
+            )
             return data.replace(controls=data.controls.replace(attitude=new_ctrl))
 
-        return _gated(due, period, tick, data)
+        return _gated(kit, due, tick, data)
 
-    SOA_KEYS[attitude_commit_stage] = ("attitude_commit", freq, attitude_freq)
     return attitude_commit_stage
 
 
-@functools.cache
-def make_force_torque_stage(drone: str, freq: int, force_torque_freq: int) -> StageFn:
+@stage_factory
+def make_force_torque_stage(drone: str, freq: int, force_torque_freq: int, kit: ArrayKit) -> StageFn:
     """Mixer stage at `force_torque_freq` Hz: thrust and torques -> staged rotor speeds [RPM]."""
     period = freq // force_torque_freq
 
     def force_torque_stage(data: SimData) -> SimData:
-        gains = load_mellinger_params(drone)  # looked up at trace time: float32 or float64 gains
+        gains = mellinger.load_mellinger_params(drone)  # looked up at trace time: float32 or float64 gains
         ctrl, rotor = data.controls.force_torque, data.controls.rotor_vel
         due = _due(data.core.steps, ctrl.steps, period)
 
         def tick(data: SimData) -> SimData:
-            cmd = _where(due, ctrl.staged_cmd, ctrl.cmd)
-            rpm = force_torque2rotor_vel(cmd, params=gains)
-            new_ctrl = ctrl.replace(cmd=cmd, steps=_where(due, data.core.steps, ctrl.steps))
-            new_rotor = rotor.replace(staged_cmd=_where(due, rpm, rotor.staged_cmd))
+            cmd = kit.select(due, ctrl.staged_cmd, ctrl.cmd)
+            rpm = kit.force_torque2rotor_vel(cmd, params=gains)
+            new_ctrl = ctrl.replace(cmd=cmd, steps=kit.select(due, data.core.steps, ctrl.steps))
+            new_rotor = rotor.replace(staged_cmd=kit.select(due, rpm, rotor.staged_cmd))
             return data.replace(controls=data.controls.replace(force_torque=new_ctrl, rotor_vel=new_rotor))
 
-        return _gated(due, period, tick, data)
+        return _gated(kit, due, tick, data)
 
-    SOA_KEYS[force_torque_stage] = ("force_torque", drone, freq, force_torque_freq)
     return force_torque_stage
 
 
-def rotor_vel_stage(data: SimData) -> SimData:
+@stage_factory
+def make_rotor_vel_stage(kit: ArrayKit) -> StageFn:
     """Commit the staged rotor speeds, clipped to the motor range [RPM], at every step."""
-    rotor, p = data.controls.rotor_vel, data.params
-    cmd = jnp.clip(rotor.staged_cmd, p.rpm_min, p.rpm_max)
-    return data.replace(controls=data.controls.replace(rotor_vel=rotor.replace(cmd=cmd)))
+
+    def rotor_vel_stage(data: SimData) -> SimData:
+        rotor, p = data.controls.rotor_vel, data.params
+        cmd = kit.clip(rotor.staged_cmd, kit.scalar(p.rpm_min), kit.scalar(p.rpm_max))
+        return data.replace(controls=data.controls.replace(rotor_vel=rotor.replace(cmd=cmd)))
+
+    return rotor_vel_stage
 
 
-def dynamics_input(data: SimData, dynamics: Dynamics) -> jax.Array:
+def dynamics_input(data: SimData, dynamics: Dynamics) -> Any:  # noqa: ANN401
     """The committed command the dynamics model consumes: rotor speeds or [roll, pitch, yaw, thrust]."""
     if dynamics == Dynamics.first_principles:
         return data.controls.rotor_vel.cmd
     return data.controls.attitude.cmd
 
 
-@functools.cache
-def make_integrate_stage(dynamics: Dynamics, integrator: Integrator, freq: int) -> StageFn:
+@stage_factory
+def make_integrate_stage(dynamics: Dynamics, integrator: Integrator, freq: int, kit: ArrayKit) -> StageFn:
     """Advance the state by 1/freq s with `integrator`, commands held constant."""
-    dyn, integrate, dt = DYNAMICS[dynamics], INTEGRATORS[integrator], 1.0 / freq
+    dyn, integrate, dt = kit.dynamics[dynamics], kit.integrators[integrator], 1.0 / freq
 
     def integrate_stage(data: SimData) -> SimData:
         cmd, params = dynamics_input(data, dynamics), data.params
-        states = integrate(data.states, lambda s: dyn(s, cmd, params), dt)
-        return data.replace(states=states)
+        return data.replace(states=integrate(data.states, lambda s: dyn(s, cmd, params), dt))
 
-    SOA_KEYS[integrate_stage] = ("integrate", dynamics, integrator, freq)
     return integrate_stage
 
 
-def clip_floor(data: SimData) -> SimData:
+@stage_factory
+def make_refresh_deriv(dynamics: Dynamics, kit: ArrayKit) -> StageFn:
+    """Stage run once after the step's loop: the state derivative at the new state and held commands."""
+    dyn = kit.dynamics[dynamics]
+
+    def refresh_deriv(data: SimData) -> SimData:
+        return data.replace(states_deriv=dyn(data.states, dynamics_input(data, dynamics), data.params))
+
+    return refresh_deriv
+
+
+@stage_factory
+def make_clip_floor_stage(kit: ArrayKit) -> StageFn:
     """Keep drones above the floor: below z = -1 mm, clamp z there and stop the drone."""
-    s, z_min = data.states, floor_clip_z()
-    below = s.pos[..., 2:3] < z_min
-    pos = s.pos.at[..., 2:3].set(jnp.where(below, z_min, s.pos[..., 2:3]))
-    return data.replace(states=s.replace(pos=pos, vel=jnp.where(below, 0.0, s.vel)))
+
+    def clip_floor(data: SimData) -> SimData:
+        s, z_min = data.states, floor_clip_z()
+        z = kit.component(s.pos, 2)
+        below = z < z_min
+        pos = kit.put(s.pos, 2, jnp.where(below, z_min, z))
+        return data.replace(states=s.replace(pos=pos, vel=kit.where(below, 0.0, s.vel)))
+
+    return clip_floor
 
 
-def increment_steps(data: SimData) -> SimData:
-    """Advance every world's step counter."""
-    return data.replace(core=data.core.replace(steps=data.core.steps + 1))
+@stage_factory
+def make_increment_steps_stage(kit: ArrayKit) -> StageFn:
+    """Advance every world's step counter (the same arithmetic for every kit)."""
+
+    def increment_steps(data: SimData) -> SimData:
+        return data.replace(core=data.core.replace(steps=data.core.steps + 1))
+
+    return increment_steps
 
 
-SOA_KEYS[rotor_vel_stage] = ("rotor_vel",)
-SOA_KEYS[clip_floor] = ("clip_floor",)
-SOA_KEYS[increment_steps] = ("increment_steps",)
+rotor_vel_stage = make_rotor_vel_stage()
+clip_floor = make_clip_floor_stage()
+increment_steps = make_increment_steps_stage()
 
 
 def make_control_stages(

@@ -12,26 +12,12 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 
-from sim.config import Dynamics
-from sim.dynamics import DYNAMICS
 from sim.fused import fused_advance
-from sim.stages import SOA_KEYS, StageFn, dynamics_input
+from sim.stages import StageFn
 from sim.state import SimData
 
 StepFn = Callable[[SimData, int], SimData]
 ResetStageFn = Callable[[SimData, jax.Array], SimData]
-
-
-@functools.cache
-def make_refresh_deriv(dynamics: Dynamics) -> Callable[[SimData], SimData]:
-    """Stage run once after the scan: the state derivative at the new state and held commands."""
-    dyn = DYNAMICS[dynamics]
-
-    def refresh_deriv(data: SimData) -> SimData:
-        return data.replace(states_deriv=dyn(data.states, dynamics_input(data, dynamics), data.params))
-
-    SOA_KEYS[refresh_deriv] = ("refresh_deriv", dynamics)
-    return refresh_deriv
 
 
 #: How `compile_step` runs the loop: "xla" (XLA's kernels, any backend), "pallas" (one fused

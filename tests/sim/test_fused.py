@@ -16,7 +16,8 @@ from test_step import airborne_sim
 from sim import ConfigError, Sim
 from sim.disturbance import make_disturbance_stage
 from sim.fused import fused_twins
-from sim.step import compile_step, make_refresh_deriv
+from sim.stages import make_refresh_deriv
+from sim.step import compile_step
 
 
 def _gpu_present() -> bool:

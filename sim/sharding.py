@@ -18,12 +18,27 @@ from sim.config import ConfigError
 
 WORLD_AXIS = "worlds"
 
+#: With `devices=None`, a CPU sim of at least this many drones spreads its worlds over all CPU
+#: devices (one per core, `sim/host.py`); smaller ones gain less than the partitioning costs
+#: (BENCHMARKS.md, "Both cores") and stay on one device, where the packed step serves them.
+AUTO_SHARD_MIN_DRONES = 1024
 
-def select_devices(devices: int | Sequence[jax.Device] | None, platform: str, n_worlds: int) -> list[jax.Device]:
-    """The devices to use: the first `devices` of `platform`, the given list, or one device for None."""
+
+def auto_devices(available: list[jax.Device], platform: str, n_worlds: int, n_drones: int) -> list[jax.Device]:
+    """`devices=None`: every CPU device when the sim is large enough and its worlds split evenly, else one."""
+    n = len(available)
+    if platform == "cpu" and n > 1 and n_worlds % n == 0 and n_worlds * n_drones >= AUTO_SHARD_MIN_DRONES:
+        return available
+    return available[:1]
+
+
+def select_devices(
+    devices: int | Sequence[jax.Device] | None, platform: str, n_worlds: int, n_drones: int = 1
+) -> list[jax.Device]:
+    """The devices to use: the first `devices` of `platform`, the given list, or `auto_devices` for None."""
     available = jax.devices(platform)
     if devices is None:
-        chosen = available[:1]
+        chosen = auto_devices(available, platform, n_worlds, n_drones)
     elif isinstance(devices, bool):
         raise ConfigError(f"devices must be None, a positive int or a list of jax.Device, got {devices!r}")
     elif isinstance(devices, int):

@@ -66,8 +66,10 @@ class Sim:
         force_torque_freq: rate of the mixer [Hz].
         device: "cpu" or "gpu".
         rng_key: seed (int) or JAX key of the sim's one random stream.
-        devices: None for one device; an int n or a list of `jax.Device` to shard the world axis
-            over n devices of the `device` platform (n_worlds must divide evenly).
+        devices: an int n or a list of `jax.Device` to shard the world axis over n devices of the
+            `device` platform (n_worlds must divide evenly). None: one device, except on the CPU
+            for sims of at least `sim.sharding.AUTO_SHARD_MIN_DRONES` drones whose worlds split
+            evenly over the CPU devices (one per core, `sim/host.py`): those use them all.
         step_kernel: how the step runs: "xla" (XLA's kernels), "pallas" (the whole `step(n)` as
             one fused Triton kernel, `sim/fused.py`: one NVIDIA GPU, built-in stages; a pipeline
             with a user stage falls back to "xla"), or "auto": "pallas" on one NVIDIA GPU, else
@@ -110,7 +112,7 @@ class Sim:
         for name in ("state_freq", "attitude_freq", "force_torque_freq"):
             controller_period(self._freq, getattr(self, name), name)
         try:
-            self.devices = select_devices(devices, device, self._n_worlds)
+            self.devices = select_devices(devices, device, self._n_worlds, self._n_drones)
         except RuntimeError as e:
             raise ConfigError(f"device={device!r} is not available: {e}") from None
         self.device = self.devices[0]

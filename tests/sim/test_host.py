@@ -1,0 +1,84 @@
+"""`import sim` splits the CPU into one JAX device per core, and large sims use them all.
+
+Each case runs in a fresh interpreter: the split must happen before JAX starts its CPU backend.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _run(script: str, **env_vars: str) -> subprocess.CompletedProcess:
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "CRAZYFLOW_CPU_DEVICES")}
+    env.update(PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu", **env_vars)
+    return subprocess.run([sys.executable, "-c", textwrap.dedent(script)], capture_output=True, text=True,
+                          env=env, timeout=600)  # fmt: skip
+
+
+def _cores() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+
+
+def test_one_cpu_device_per_core_by_default():
+    proc = _run("import sim, jax; print('devices', len(jax.devices('cpu')))")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert f"devices {_cores()}" in proc.stdout
+
+
+SHARDED = """
+    import jax, numpy as np
+    from sim import Sim
+    assert len(jax.devices("cpu")) == 3, jax.devices()
+    big = Sim(n_worlds=1536, control="attitude")
+    assert len(big.devices) == 3 and len(big.data.states.pos.sharding.device_set) == 3
+    assert len(Sim(n_worlds=1000).devices) == 1  # 1000 worlds do not split over 3 devices
+    assert len(Sim(n_worlds=30).devices) == 1  # too small to gain
+    one = Sim(n_worlds=1536, control="attitude", devices=1)
+    cmd = np.tile(np.array([0.05, -0.02, 0.1, 0.35], np.float32), (1536, 1, 1))
+    for sim in (big, one):
+        sim.attitude_control(cmd)
+        sim.step(25)
+    for a, b in zip(jax.tree.leaves(big.data.states), jax.tree.leaves(one.data.states)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    print("sharded ok")
+"""
+
+
+def test_large_sims_spread_over_the_devices_with_the_same_trajectories():
+    proc = _run(SHARDED, CRAZYFLOW_CPU_DEVICES="3")
+    assert proc.returncode == 0 and "sharded ok" in proc.stdout, proc.stderr[-3000:]
+
+
+@pytest.mark.parametrize(
+    "env_vars,script,expected",
+    [
+        ({"CRAZYFLOW_CPU_DEVICES": "1"}, "import sim, jax; print('devices', len(jax.devices()))", "devices 1"),
+        (  # the user's own XLA flag wins
+            {"CRAZYFLOW_CPU_DEVICES": "3", "XLA_FLAGS": "--xla_force_host_platform_device_count=2"},
+            "import sim, jax; print('devices', len(jax.devices()))",
+            "devices 2",
+        ),
+        (  # JAX started before `import sim`: nothing to split, no error
+            {"CRAZYFLOW_CPU_DEVICES": "3"},
+            "import jax; jax.numpy.zeros(1).block_until_ready(); import sim; print('devices', len(jax.devices()))",
+            "devices 1",
+        ),
+    ],
+)
+def test_the_split_can_be_turned_off_or_overridden(env_vars, script, expected):
+    proc = _run(script, **env_vars)
+    assert proc.returncode == 0 and expected in proc.stdout, proc.stderr[-2000:]
+
+
+def test_a_bad_device_count_is_a_clear_error():
+    proc = _run("import sim", CRAZYFLOW_CPU_DEVICES="zero")
+    assert proc.returncode != 0
+    assert "CRAZYFLOW_CPU_DEVICES must be a positive integer, got 'zero'" in proc.stderr

@@ -108,8 +108,11 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
         self.sim = Sim(
             n_worlds=self.num_envs, n_drones=1, drone=drone, dynamics=dynamics, control=control,
             integrator=integrator, freq=sim_freq, state_freq=min(self.freq, 100) if control == "state" else 100,
-            attitude_freq=attitude_freq, device=device, devices=devices, step_kernel=step_kernel,
+            attitude_freq=attitude_freq, device=device, devices=1 if devices is None else devices,
+            step_kernel=step_kernel,
         )  # fmt: skip
+        # One device unless asked: an env step's many small outputs cost a buffer per shard, and at 1024 envs
+        # on two CPU cores the split was 18 % slower at one substep (BENCHMARKS.md, "Both cores").
         self._add_randomizers(randomize_params or {})
         self.cfg = core.EnvConfig(
             task=task,

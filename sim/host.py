@@ -11,7 +11,7 @@ before JAX creates its CPU backend, so `import sim` requests it (through `XLA_FL
 - JAX's backends already exist (something ran a JAX computation before `import sim`).
 
 Arrays you create keep landing on CPU device 0 as before; only a `Sim` large enough to gain
-(`sim.sharding.AUTO_SHARD_MIN_DRONES`) spreads its worlds over the devices.
+(shards of at least `sim.sharding.AUTO_SHARD_MIN_DRONES` drones) spreads its worlds over them.
 """
 
 from __future__ import annotations

@@ -18,18 +18,24 @@ from sim.config import ConfigError
 
 WORLD_AXIS = "worlds"
 
-#: With `devices=None`, a CPU sim of at least this many drones spreads its worlds over all CPU
-#: devices (one per core, `sim/host.py`); smaller ones gain less than the partitioning costs
-#: (BENCHMARKS.md, "Both cores") and stay on one device, where the packed step serves them.
-AUTO_SHARD_MIN_DRONES = 1024
+#: With `devices=None`, a CPU sim spreads its worlds over the CPU devices (one per core,
+#: `sim/host.py`) so that each holds at least this many drones: 1024 drones on two cores gained
+#: 1.4-1.6x (BENCHMARKS.md, "Both cores"); smaller shards gain less than the partitioning costs,
+#: and small sims stay on one device, where the packed step serves them.
+AUTO_SHARD_MIN_DRONES = 512
 
 
 def auto_devices(available: list[jax.Device], platform: str, n_worlds: int, n_drones: int) -> list[jax.Device]:
-    """`devices=None`: every CPU device when the sim is large enough and its worlds split evenly, else one."""
-    n = len(available)
-    if platform == "cpu" and n > 1 and n_worlds % n == 0 and n_worlds * n_drones >= AUTO_SHARD_MIN_DRONES:
-        return available
-    return available[:1]
+    """The devices of `devices=None`: one, or on the CPU as many as split the worlds evenly.
+
+    The most CPU devices whose shards hold at least `AUTO_SHARD_MIN_DRONES` drones each and divide
+    `n_worlds` evenly; one device elsewhere or when no such split exists.
+    """
+    if platform != "cpu":
+        return available[:1]
+    most = min(len(available), n_worlds * n_drones // AUTO_SHARD_MIN_DRONES)
+    k = next((k for k in range(most, 1, -1) if n_worlds % k == 0), 1)
+    return available[:k]
 
 
 def select_devices(

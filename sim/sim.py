@@ -67,9 +67,10 @@ class Sim:
         device: "cpu" or "gpu".
         rng_key: seed (int) or JAX key of the sim's one random stream.
         devices: an int n or a list of `jax.Device` to shard the world axis over n devices of the
-            `device` platform (n_worlds must divide evenly). None: one device, except on the CPU
-            for sims of at least `sim.sharding.AUTO_SHARD_MIN_DRONES` drones whose worlds split
-            evenly over the CPU devices (one per core, `sim/host.py`): those use them all.
+            `device` platform (n_worlds must divide evenly). None: one device, except on the CPU,
+            where a sim large enough for shards of `sim.sharding.AUTO_SHARD_MIN_DRONES` drones
+            splits its worlds evenly over as many CPU devices (one per core, `sim/host.py`) as
+            that allows.
         step_kernel: how the step runs: "xla" (XLA's kernels), "pallas" (the whole `step(n)` as
             one fused Triton kernel, `sim/fused.py`: one NVIDIA GPU, built-in stages; a pipeline
             with a user stage falls back to "xla"), or "auto": "pallas" on one NVIDIA GPU, else

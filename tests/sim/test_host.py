@@ -82,3 +82,16 @@ def test_a_bad_device_count_is_a_clear_error():
     proc = _run("import sim", CRAZYFLOW_CPU_DEVICES="zero")
     assert proc.returncode != 0
     assert "CRAZYFLOW_CPU_DEVICES must be a positive integer, got 'zero'" in proc.stderr
+
+
+@pytest.mark.parametrize(
+    "n_worlds,n_drones,expected",
+    [(1, 1, 1), (256, 1, 1), (1000, 1, 1), (1024, 1, 2), (1536, 1, 3), (4096, 1, 8), (2**20, 1, 16), (64, 8, 1),
+     (64, 16, 2), (1023, 1, 1)],
+)  # fmt: skip
+def test_auto_devices_keeps_shards_of_at_least_512_drones(n_worlds, n_drones, expected):
+    from sim.sharding import auto_devices
+
+    sixteen = [f"cpu:{i}" for i in range(16)]  # stand-ins: only the count matters
+    assert len(auto_devices(sixteen, "cpu", n_worlds, n_drones)) == expected
+    assert len(auto_devices(sixteen, "gpu", n_worlds, n_drones)) == 1  # several GPUs only when asked

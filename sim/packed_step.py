@@ -31,9 +31,12 @@ MAX_PACKED_DRONES = 256
 Buffers = tuple[jax.Array, ...]
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, eq=False)
 class PackedSpec:
-    """Which leaves of a `SimData` travel packed (hashable: a static argument of the packed step).
+    """Which leaves of a `SimData` travel packed (a static argument of the packed step).
+
+    Compared and hashed by identity: `packed_spec` hands out one object per distinct spec, so
+    `Sim.step` can tell "same spec" with `is` and the jit cache lookup hashes no tuples.
 
     Attributes:
         treedef: structure of the `SimData`.
@@ -64,7 +67,8 @@ class PackedSpec:
         return jax.tree.unflatten(self.treedef, leaves)
 
 
-_SPECS: dict[tuple, PackedSpec] = {}
+_SPECS: dict[tuple, PackedSpec] = {}  # by (advance, control, structure, n_steps)
+_DISTINCT: dict[tuple, PackedSpec] = {}  # by content: step(1) and step(10) usually share one spec
 
 
 def packed_spec(advance: StepFn, control: Control, data: SimData, n_steps: int) -> PackedSpec:
@@ -83,8 +87,8 @@ def packed_spec(advance: StepFn, control: Control, data: SimData, n_steps: int) 
         with_axis = [x.ndim > 0 and x.shape[0] == n for x in leaves]
         packed = tuple((c or s) and w for c, s, w in zip(changed, staged, with_axis, strict=True))
         loose = tuple(c and not w for c, w in zip(changed, with_axis, strict=True))
-        layout = layout_of([x for x, p in zip(leaves, packed, strict=True) if p], n)
-        _SPECS[key] = PackedSpec(treedef, packed, loose, layout)
+        fields = (treedef, packed, loose, layout_of([x for x, p in zip(leaves, packed, strict=True) if p], n))
+        _SPECS[key] = _DISTINCT.setdefault(fields, PackedSpec(*fields))
     return _SPECS[key]
 
 

@@ -236,8 +236,7 @@ class Sim:
             self._stale = False  # the buffers stay valid: the next step starts from them
         if self._pending_cmd is not None:
             cmd, self._pending_cmd = self._pending_cmd, None
-            cmd = self._place(cmd) if isinstance(cmd, np.ndarray) else cmd
-            self._data = stage_command(self._data, cmd.astype(self._data.states.pos.dtype), self.control)
+            self._data = self._with_command(self._data, cmd)
             self._packed = None  # the buffers do not hold this command
         return self._data
 
@@ -262,7 +261,7 @@ class Sim:
         if spec is None:
             spec = self._specs[n_steps] = packed_step.packed_spec(self._step.advance, self.control, self._data, n_steps)
         if self._packed is not None and self._packed[0] is not spec:
-            self.data = self.data  # unpack under the old spec
+            self._data, self._packed = self.data, None  # unpack under the old spec
         if self._packed is None:
             buffers, loose = packed_step.split(self._data, spec)
         else:
@@ -336,8 +335,12 @@ class Sim:
         if self._packs:  # staged by the next step, or when `data` is read
             self._pending_cmd = cmd
             return
-        cmd = self._place(cmd) if isinstance(cmd, np.ndarray) else cmd.astype(dtype)
-        self.data = stage_command(self.data, cmd, mode)
+        self.data = self._with_command(self.data, cmd)
+
+    def _with_command(self, data: SimData, cmd: np.ndarray | jax.Array) -> SimData:
+        """`data` with `cmd` (validated by `_stage`) as the staged command, on the sim's device(s)."""
+        cmd = self._place(cmd) if isinstance(cmd, np.ndarray) else cmd
+        return stage_command(data, cmd.astype(data.states.pos.dtype), self.control)
 
     # Scene, contacts, rendering (sim/scene.py, sim/mjx_scene.py, sim/render.py) ----------------
 

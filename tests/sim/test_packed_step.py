@@ -123,3 +123,13 @@ def test_large_sims_step_without_packing():
     sim.step(2)
     assert sim._packed is None and sim._pending_cmd is None
     np.testing.assert_array_equal(sim.data.controls.attitude.cmd[..., 3], np.float32(0.3))
+
+
+def test_step_counts_with_the_same_changed_leaves_share_one_packed_form():
+    sim = Sim(n_worlds=2, control="attitude")
+    sim.step(1)
+    sim.step(10)  # the buffers of step(1) go straight on: no unpacking and repacking in between
+    assert sim._specs[1] is sim._specs[10]
+    fresh = Sim(n_worlds=2, control="attitude")
+    fresh.step(11)
+    _assert_same(sim.data, fresh.data)

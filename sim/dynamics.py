@@ -14,8 +14,9 @@ import jax.numpy as jnp
 from sim.config import Dynamics
 from sim.params import SimParams, mixing_matrix
 from sim.rotation import (
-    ang_vel_to_euler_rates,
-    euler_accel_to_ang_acc,
+    ang_acc_from_sincos,
+    euler_rates_from_sincos,
+    euler_sincos,
     matvec,
     matvec_t,
     quat_to_euler,
@@ -90,11 +91,13 @@ def _so_rpy_common(
     state: SimState, rpyt_cmd: jax.Array, params: SimParams, thrust: jax.Array
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Shared part of the fitted models: (rotation matrix, collective force world [N], body ang acc)."""
-    rpy = quat_to_euler(state.quat)
-    rpy_dot = ang_vel_to_euler_rates(rpy, state.ang_vel)
-    rpy_ddot = params.rpy_coef * rpy + params.rpy_rate_coef * rpy_dot + params.rpy_cmd_coef * rpyt_cmd[..., :3]
     rot = quat_to_matrix(state.quat)
-    ang_acc = euler_accel_to_ang_acc(rpy, rpy_dot, rpy_ddot) + matvec(params.J_inv, matvec_t(rot, state.torque))
+    # The angles themselves need atan2 and asin; their sines and cosines come from `rot` without
+    # further trigonometric calls, which are scalar and costly on the CPU (sim/rotation.py).
+    rpy, sincos = quat_to_euler(state.quat), euler_sincos(rot)
+    rpy_dot = euler_rates_from_sincos(sincos, state.ang_vel)
+    rpy_ddot = params.rpy_coef * rpy + params.rpy_rate_coef * rpy_dot + params.rpy_cmd_coef * rpyt_cmd[..., :3]
+    ang_acc = ang_acc_from_sincos(sincos, rpy_dot, rpy_ddot) + matvec(params.J_inv, matvec_t(rot, state.torque))
     force = rot[..., :, 2] * (params.thrust_offset + params.thrust_gain * thrust) + state.force
     return rot, force, ang_acc
 

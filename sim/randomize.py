@@ -88,7 +88,9 @@ def randomize_initial_state(
         # Small-angle-exact composition of three axis rotations as one quaternion per drone.
         q = s.quat
         for axis in (2, 1, 0):
-            axis_q = jnp.zeros_like(q).at[..., axis].set(jnp.sin(half[..., axis])).at[..., 3].set(jnp.cos(half[..., axis]))
+            axis_q = (
+                jnp.zeros_like(q).at[..., axis].set(jnp.sin(half[..., axis])).at[..., 3].set(jnp.cos(half[..., axis]))
+            )
             q = quat_multiply(q, axis_q)
         new = s.replace(
             pos=s.pos + u(k_pos, s.pos, pos_offset),

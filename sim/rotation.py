@@ -4,12 +4,16 @@ Conversions to and from Euler angles and matrices outside the step use
 `jax.scipy.spatial.transform.Rotation`. The few operations the step needs on every drone at every
 sub-step are written out here as plain elementwise arithmetic, because XLA fuses those into the
 surrounding kernel, while `Rotation` normalises on construction and adds work the step does not need.
+Their sines, cosines and arctangents come from `sim.fastmath`, which XLA vectorises on the CPU.
 """
 
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+
+from sim import fastmath
+from sim.fastmath import half_angle_terms
 
 
 def quat_multiply(q: jax.Array, p: jax.Array) -> jax.Array:
@@ -33,14 +37,21 @@ def quat_from_rotvec(rotvec: jax.Array) -> jax.Array:
     tiny = angle_sq < 1e-12
     # Double `where` keeps the gradient finite at zero rotation, where |v| is not differentiable.
     angle = jnp.sqrt(jnp.where(tiny, 1.0, angle_sq))
-    half_sinc = jnp.where(tiny, 0.5 - angle_sq / 48.0, jnp.sin(0.5 * angle) / jnp.where(tiny, 1.0, angle))
-    w = jnp.where(tiny, 1.0 - angle_sq / 8.0, jnp.cos(0.5 * angle))
+    sin_half, cos_half = fastmath.sincos(0.5 * angle)
+    half_sinc = jnp.where(tiny, 0.5 - angle_sq / 48.0, sin_half / jnp.where(tiny, 1.0, angle))
+    w = jnp.where(tiny, 1.0 - angle_sq / 8.0, cos_half)
+    return jnp.concatenate([rotvec * half_sinc, w], axis=-1)
+
+
+def quat_from_small_rotvec(rotvec: jax.Array) -> jax.Array:
+    """`quat_from_rotvec` for rotations of at most 2 pi [rad], trig-free (`sim.fastmath.half_angle_terms`)."""
+    half_sinc, w = half_angle_terms(jnp.sum(rotvec * rotvec, axis=-1, keepdims=True))
     return jnp.concatenate([rotvec * half_sinc, w], axis=-1)
 
 
 def rotate_body(quat: jax.Array, rotvec_body: jax.Array) -> jax.Array:
-    """Compose `quat` with a body-frame rotation vector and re-normalise: q (x) Exp(v)."""
-    q = quat_multiply(quat, quat_from_rotvec(rotvec_body))
+    """Compose `quat` with a body-frame rotation vector (|v| <= 2 pi) and re-normalise: q (x) Exp(v)."""
+    q = quat_multiply(quat, quat_from_small_rotvec(rotvec_body))
     return q / jnp.linalg.norm(q, axis=-1, keepdims=True)
 
 
@@ -83,17 +94,17 @@ def matmul_t(a: jax.Array, b: jax.Array) -> jax.Array:
 def quat_to_euler(q: jax.Array) -> jax.Array:
     """Euler angles (roll, pitch, yaw) [rad] of scipy's extrinsic "xyz" sequence, (..., 4) -> (..., 3)."""
     x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    roll = jnp.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = jnp.arcsin(jnp.clip(2 * (w * y - x * z), -1.0, 1.0))
-    yaw = jnp.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    roll = fastmath.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = fastmath.asin(jnp.clip(2 * (w * y - x * z), -1.0, 1.0))
+    yaw = fastmath.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
     return jnp.stack([roll, pitch, yaw], axis=-1)
 
 
 def euler_to_matrix(rpy: jax.Array) -> jax.Array:
     """Rotation matrix Rz(yaw) Ry(pitch) Rx(roll) of extrinsic "xyz" Euler angles [rad]."""
-    cr, sr = jnp.cos(rpy[..., 0]), jnp.sin(rpy[..., 0])
-    cp, sp = jnp.cos(rpy[..., 1]), jnp.sin(rpy[..., 1])
-    cy, sy = jnp.cos(rpy[..., 2]), jnp.sin(rpy[..., 2])
+    sr, cr = fastmath.sincos(rpy[..., 0])
+    sp, cp = fastmath.sincos(rpy[..., 1])
+    sy, cy = fastmath.sincos(rpy[..., 2])
     rows = [
         jnp.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], axis=-1),
         jnp.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], axis=-1),
@@ -104,27 +115,48 @@ def euler_to_matrix(rpy: jax.Array) -> jax.Array:
 
 def matrix_to_euler(mat: jax.Array) -> jax.Array:
     """Extrinsic "xyz" Euler angles [rad] of rotation matrices (..., 3, 3)."""
-    roll = jnp.arctan2(mat[..., 2, 1], mat[..., 2, 2])
-    pitch = jnp.arcsin(jnp.clip(-mat[..., 2, 0], -1.0, 1.0))
-    yaw = jnp.arctan2(mat[..., 1, 0], mat[..., 0, 0])
+    roll = fastmath.atan2(mat[..., 2, 1], mat[..., 2, 2])
+    pitch = fastmath.asin(jnp.clip(-mat[..., 2, 0], -1.0, 1.0))
+    yaw = fastmath.atan2(mat[..., 1, 0], mat[..., 0, 0])
     return jnp.stack([roll, pitch, yaw], axis=-1)
+
+
+def euler_sincos(mat: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    """(sin roll, cos roll, sin pitch, cos pitch) of the extrinsic "xyz" angles of `mat`, trig-free.
+
+    From the last row of R = Rz Ry Rx, [-sp, cp sr, cp cr], with cp >= 0 (pitch in [-pi/2, pi/2]).
+    The same numbers as sin and cos of `matrix_to_euler`'s angles, for a fraction of the cost on
+    the CPU; at pitch = +-pi/2 (cp = 0, roll undefined) it returns roll = 0.
+    """
+    r20, r21, r22 = mat[..., 2, 0], mat[..., 2, 1], mat[..., 2, 2]
+    cp_sq = r21 * r21 + r22 * r22
+    level = cp_sq > 0
+    safe_cp = jnp.sqrt(jnp.where(level, cp_sq, 1.0))  # double `where`: a finite gradient at cp = 0 too
+    sr = jnp.where(level, r21 / safe_cp, 0.0)
+    cr = jnp.where(level, r22 / safe_cp, 1.0)
+    return sr, cr, jnp.clip(-r20, -1.0, 1.0), jnp.where(level, safe_cp, 0.0)
+
+
+def _sincos(rpy: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    return (*fastmath.sincos(rpy[..., 0]), *fastmath.sincos(rpy[..., 1]))
+
+
+def euler_rates_from_sincos(sincos: tuple[jax.Array, ...], ang_vel: jax.Array) -> jax.Array:
+    """`ang_vel_to_euler_rates` given (sin roll, cos roll, sin pitch, cos pitch) (see `euler_sincos`)."""
+    sr, cr, sp, cp = sincos
+    wx, wy, wz = ang_vel[..., 0], ang_vel[..., 1], ang_vel[..., 2]
+    turn = (sr * wy + cr * wz) / cp
+    return jnp.stack([wx + sp * turn, cr * wy - sr * wz, turn], axis=-1)
 
 
 def ang_vel_to_euler_rates(rpy: jax.Array, ang_vel: jax.Array) -> jax.Array:
     """Euler-angle rates [rad/s] from body rates [rad/s]: rpy_dot = E^-1 w (singular at pitch +-pi/2)."""
-    sr, cr = jnp.sin(rpy[..., 0]), jnp.cos(rpy[..., 0])
-    cp, tp = jnp.cos(rpy[..., 1]), jnp.tan(rpy[..., 1])
-    wx, wy, wz = ang_vel[..., 0], ang_vel[..., 1], ang_vel[..., 2]
-    roll_dot = wx + tp * (sr * wy + cr * wz)
-    pitch_dot = cr * wy - sr * wz
-    yaw_dot = (sr * wy + cr * wz) / cp
-    return jnp.stack([roll_dot, pitch_dot, yaw_dot], axis=-1)
+    return euler_rates_from_sincos(_sincos(rpy), ang_vel)
 
 
-def euler_accel_to_ang_acc(rpy: jax.Array, rpy_dot: jax.Array, rpy_ddot: jax.Array) -> jax.Array:
-    """Body angular acceleration [rad/s^2]: w_dot = E_dot rpy_dot + E rpy_ddot."""
-    sr, cr = jnp.sin(rpy[..., 0]), jnp.cos(rpy[..., 0])
-    sp, cp = jnp.sin(rpy[..., 1]), jnp.cos(rpy[..., 1])
+def ang_acc_from_sincos(sincos: tuple[jax.Array, ...], rpy_dot: jax.Array, rpy_ddot: jax.Array) -> jax.Array:
+    """`euler_accel_to_ang_acc` given (sin roll, cos roll, sin pitch, cos pitch) (see `euler_sincos`)."""
+    sr, cr, sp, cp = sincos
     rd, pd, yd = rpy_dot[..., 0], rpy_dot[..., 1], rpy_dot[..., 2]
     rdd, pdd, ydd = rpy_ddot[..., 0], rpy_ddot[..., 1], rpy_ddot[..., 2]
     # E = [[1, 0, -sp], [0, cr, sr cp], [0, -sr, cr cp]] and its time derivative along (rd, pd).
@@ -132,3 +164,8 @@ def euler_accel_to_ang_acc(rpy: jax.Array, rpy_dot: jax.Array, rpy_ddot: jax.Arr
     wy = cr * pdd + sr * cp * ydd - sr * rd * pd + (cr * rd * cp - sr * sp * pd) * yd
     wz = -sr * pdd + cr * cp * ydd - cr * rd * pd + (-sr * rd * cp - cr * sp * pd) * yd
     return jnp.stack([wx, wy, wz], axis=-1)
+
+
+def euler_accel_to_ang_acc(rpy: jax.Array, rpy_dot: jax.Array, rpy_ddot: jax.Array) -> jax.Array:
+    """Body angular acceleration [rad/s^2]: w_dot = E_dot rpy_dot + E rpy_ddot."""
+    return ang_acc_from_sincos(_sincos(rpy), rpy_dot, rpy_ddot)

@@ -20,8 +20,10 @@ from collections.abc import Callable, Sequence
 import jax
 import jax.numpy as jnp
 
+from sim import fastmath
 from sim.config import Dynamics, Integrator
 from sim.control.mellinger import MellingerParams
+from sim.fastmath import half_angle_terms
 from sim.params import mixing_matrix
 from sim.stages import ArrayKit, StageFn, twin
 from sim.state import SimState, SimStateDeriv
@@ -103,33 +105,29 @@ def _quat_multiply(q: Vec, p: Vec) -> Vec:
     )
 
 
-def _quat_from_rotvec(v: Vec) -> Vec:
-    angle_sq = _sum([x * x for x in v])
-    tiny = angle_sq < 1e-12
-    angle = jnp.sqrt(jnp.where(tiny, 1.0, angle_sq))
-    half_sinc = jnp.where(tiny, 0.5 - angle_sq / 48.0, jnp.sin(0.5 * angle) / jnp.where(tiny, 1.0, angle))
-    w = jnp.where(tiny, 1.0 - angle_sq / 8.0, jnp.cos(0.5 * angle))
+def _quat_from_small_rotvec(v: Vec) -> Vec:
+    half_sinc, w = half_angle_terms(_sum([x * x for x in v]))
     return (v[0] * half_sinc, v[1] * half_sinc, v[2] * half_sinc, w)
 
 
 def _rotate_body(q: Vec, rotvec: Vec) -> Vec:
-    out = _quat_multiply(q, _quat_from_rotvec(rotvec))
+    out = _quat_multiply(q, _quat_from_small_rotvec(rotvec))
     n = _norm(out)
     return tuple(x / n for x in out)
 
 
 def _quat_to_euler(q: Vec) -> Vec:
     x, y, z, w = q
-    roll = jnp.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = jnp.arcsin(jnp.clip(2 * (w * y - x * z), -1.0, 1.0))
-    yaw = jnp.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    roll = fastmath.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = fastmath.asin(jnp.clip(2 * (w * y - x * z), -1.0, 1.0))
+    yaw = fastmath.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
     return roll, pitch, yaw
 
 
 def _euler_to_matrix(rpy: Vec) -> Mat:
-    cr, sr = jnp.cos(rpy[0]), jnp.sin(rpy[0])
-    cp, sp = jnp.cos(rpy[1]), jnp.sin(rpy[1])
-    cy, sy = jnp.cos(rpy[2]), jnp.sin(rpy[2])
+    sr, cr = fastmath.sincos(rpy[0])
+    sp, cp = fastmath.sincos(rpy[1])
+    sy, cy = fastmath.sincos(rpy[2])
     return (
         (cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr),
         (sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr),
@@ -137,16 +135,24 @@ def _euler_to_matrix(rpy: Vec) -> Mat:
     )
 
 
-def _ang_vel_to_euler_rates(rpy: Vec, w: Vec) -> Vec:
-    sr, cr = jnp.sin(rpy[0]), jnp.cos(rpy[0])
-    cp, tp = jnp.cos(rpy[1]), jnp.tan(rpy[1])
+def _euler_sincos(rot: Mat) -> Vec:
+    cp_sq = rot[2][1] * rot[2][1] + rot[2][2] * rot[2][2]
+    level = cp_sq > 0
+    safe_cp = jnp.sqrt(jnp.where(level, cp_sq, 1.0))
+    sr = jnp.where(level, rot[2][1] / safe_cp, 0.0)
+    cr = jnp.where(level, rot[2][2] / safe_cp, 1.0)
+    return sr, cr, jnp.clip(-rot[2][0], -1.0, 1.0), jnp.where(level, safe_cp, 0.0)
+
+
+def _euler_rates(sincos: Vec, w: Vec) -> Vec:
+    sr, cr, sp, cp = sincos
     wx, wy, wz = w
-    return wx + tp * (sr * wy + cr * wz), cr * wy - sr * wz, (sr * wy + cr * wz) / cp
+    turn = (sr * wy + cr * wz) / cp
+    return wx + sp * turn, cr * wy - sr * wz, turn
 
 
-def _euler_accel_to_ang_acc(rpy: Vec, rpy_dot: Vec, rpy_ddot: Vec) -> Vec:
-    sr, cr = jnp.sin(rpy[0]), jnp.cos(rpy[0])
-    sp, cp = jnp.sin(rpy[1]), jnp.cos(rpy[1])
+def _ang_acc(sincos: Vec, rpy_dot: Vec, rpy_ddot: Vec) -> Vec:
+    sr, cr, sp, cp = sincos
     rd, pd, yd = rpy_dot
     rdd, pdd, ydd = rpy_ddot
     wx = rdd - sp * ydd - cp * pd * yd
@@ -195,13 +201,13 @@ def first_principles(s: SimState, cmd: Vec, p: object) -> SimStateDeriv:
 
 
 def _so_rpy_common(s: SimState, cmd: Vec, p: object, thrust: jax.Array) -> tuple[Mat, Vec, Vec]:
-    rpy = _quat_to_euler(s.quat)
-    rpy_dot = _ang_vel_to_euler_rates(rpy, s.ang_vel)
+    rot = quat_to_matrix(s.quat)
+    rpy, sincos = _quat_to_euler(s.quat), _euler_sincos(rot)
+    rpy_dot = _euler_rates(sincos, s.ang_vel)
     rpy_ddot = tuple(
         p.rpy_coef[i] * rpy[i] + p.rpy_rate_coef[i] * rpy_dot[i] + p.rpy_cmd_coef[i] * cmd[i] for i in range(3)
     )
-    rot = quat_to_matrix(s.quat)
-    ang_acc = _add(_euler_accel_to_ang_acc(rpy, rpy_dot, rpy_ddot), _matvec(p.J_inv, _matvec_t(rot, s.torque)))
+    ang_acc = _add(_ang_acc(sincos, rpy_dot, rpy_ddot), _matvec(p.J_inv, _matvec_t(rot, s.torque)))
     collective = p.thrust_offset[0] + p.thrust_gain[0] * thrust
     force = tuple(rot[i][2] * collective + s.force[i] for i in range(3))
     return rot, force, ang_acc
@@ -344,13 +350,14 @@ def state2attitude(
     )
     yaw = cmd[9]
     z_d = _unit(force)
-    x_c = (jnp.cos(yaw), jnp.sin(yaw), jnp.zeros_like(yaw))
+    sin_yaw, cos_yaw = fastmath.sincos(yaw)
+    x_c = (cos_yaw, sin_yaw, jnp.zeros_like(yaw))
     y_d = _unit(_cross(z_d, x_c))
     x_d = _cross(y_d, z_d)
     # matrix_to_euler of the matrix with columns x_d, y_d, z_d
-    roll = jnp.arctan2(y_d[2], z_d[2])
-    pitch = jnp.arcsin(jnp.clip(-x_d[2], -1.0, 1.0))
-    yaw_out = jnp.arctan2(x_d[1], x_d[0])
+    roll = fastmath.atan2(y_d[2], z_d[2])
+    pitch = fastmath.asin(jnp.clip(-x_d[2], -1.0, 1.0))
+    yaw_out = fastmath.atan2(x_d[1], x_d[0])
     rot = quat_to_matrix(quat)
     thrust = g.thrust_scale * _sum([force[i] * rot[i][2] for i in range(3)])
     return (roll, pitch, yaw_out, thrust), pos_err_i

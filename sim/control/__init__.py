@@ -8,7 +8,7 @@ Example:
 from __future__ import annotations
 
 import functools
-from typing import Callable
+from collections.abc import Callable
 
 from sim.control.mellinger import (
     MellingerParams,

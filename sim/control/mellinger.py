@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from sim import fastmath
 from sim.params import check_drone, controller_table, mixing_matrix
 from sim.rotation import euler_to_matrix, matmul_t, matrix_to_euler, quat_to_matrix
 
@@ -121,7 +122,8 @@ def state2attitude(
     force = params.mass * (cmd[..., 6:9] - params.gravity) + params.kp * e_p + params.kd * e_v + params.ki * pos_err_i
     yaw = cmd[..., 9]
     z_d = _unit(force)
-    x_c = jnp.stack([jnp.cos(yaw), jnp.sin(yaw), jnp.zeros_like(yaw)], axis=-1)
+    sin_yaw, cos_yaw = fastmath.sincos(yaw)
+    x_c = jnp.stack([cos_yaw, sin_yaw, jnp.zeros_like(yaw)], axis=-1)
     y_d = _unit(jnp.cross(z_d, x_c))
     x_d = jnp.cross(y_d, z_d)
     rpy = matrix_to_euler(jnp.stack([x_d, y_d, z_d], axis=-1))

@@ -200,3 +200,22 @@ def test_fused_step_under_vmap(kernel):
     new = jax.vmap(lambda d: fused(d, 10))(stack)
     for i, d in enumerate((data, lifted)):
         assert_close(jax.tree.map(lambda x, i=i: x[i], new), xla(d, 10), 1e-5)
+
+
+@pytest.mark.parametrize("dynamics,control,integrator", [
+    ("first_principles", "attitude", "euler"), ("so_rpy", "state", "symplectic_euler"),
+    ("so_rpy_rotor_drag", "attitude", "rk4"),
+])  # fmt: skip
+def test_fused_kernel_lowers_to_triton_for_cuda(dynamics, control, integrator):
+    """Every op of the lane stages has a Pallas Triton lowering (checked without a GPU)."""
+    from jax import export
+
+    from sim import fused
+    from sim.stages import make_refresh_deriv
+
+    sim = Sim(n_worlds=256, n_drones=1, dynamics=dynamics, control=control, integrator=integrator, devices=1)
+    twins = fused.fused_twins(tuple(sim.step_pipeline.values()), make_refresh_deriv(sim.dynamics))
+    advance = fused.make_fused_advance(*twins, fallback=sim.build_step_fn())
+    triton = export.DisabledSafetyCheck.custom_call("__gpu$xla.gpu.triton")
+    exported = export.export(jax.jit(lambda d: advance(d, 10)), platforms=["cuda"], disabled_checks=[triton])(sim.data)
+    assert "__gpu$xla.gpu.triton" in exported.mlir_module()

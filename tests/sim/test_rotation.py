@@ -104,3 +104,40 @@ def test_euler_accel_is_the_time_derivative_of_the_body_rate():
     body_rate = lambda a, b: euler_rates_matrix(a) @ b  # noqa: E731
     _, w_dot = jax.jvp(body_rate, (rpy, rpy_dot), (rpy_dot, rpy_ddot))
     np.testing.assert_allclose(rot.euler_accel_to_ang_acc(rpy, rpy_dot, rpy_ddot), w_dot, atol=1e-5)
+
+
+def test_euler_sincos_are_the_sines_and_cosines_of_the_angles():
+    q = random_quats(256, 11)
+    sincos = rot.euler_sincos(rot.quat_to_matrix(q))
+    # Reference in float64 from the quaternion (normalised again in float64), with pitch from atan2
+    # (asin is ill-conditioned near +-pi/2): roll = atan2(R21, R22), pitch = atan2(-R20, |(R21, R22)|).
+    q64 = np.asarray(q, np.float64)
+    x, y, z, w = (q64 / np.linalg.norm(q64, axis=-1, keepdims=True)).T
+    r20, r21, r22 = 2 * (x * z - w * y), 2 * (w * x + y * z), 1 - 2 * (x * x + y * y)
+    roll, pitch = np.arctan2(r21, r22), np.arctan2(-r20, np.hypot(r21, r22))
+    # Near gimbal lock roll itself is ill-conditioned in float32 (R21 and R22 -> 0): the float32
+    # rounding of R21 and R22 (~1e-7) is amplified by 1 / cos(pitch).
+    tol = 1e-6 + 2e-7 / np.cos(pitch)
+    for got, want in zip(sincos, (np.sin(roll), np.cos(roll), np.sin(pitch), np.cos(pitch)), strict=True):
+        assert np.all(np.abs(np.asarray(got, np.float64) - want) <= tol)
+
+
+def test_euler_sincos_at_gimbal_lock_is_finite_with_a_finite_gradient():
+    pitched = rot.euler_to_matrix(jnp.array([0.0, np.pi / 2, 0.3]))
+    exact = pitched.at[2].set(jnp.array([-1.0, 0.0, 0.0]))  # cp exactly 0
+    assert all(jnp.isfinite(x) for x in rot.euler_sincos(exact))
+    grad = jax.grad(lambda m: sum(rot.euler_sincos(m)))(exact)
+    assert jnp.all(jnp.isfinite(grad))
+
+
+@pytest.mark.parametrize("angle", [0.0, 1e-4, 0.05, 1.0, np.pi, 2 * np.pi])
+def test_small_rotvec_series_matches_the_exact_quaternion(angle):
+    axis = jax.random.normal(jax.random.key(12), (32, 3))
+    v = angle * axis / jnp.linalg.norm(axis, axis=-1, keepdims=True)
+    np.testing.assert_allclose(rot.quat_from_small_rotvec(v), rot.quat_from_rotvec(v), atol=1e-6)
+
+
+def test_small_rotvec_series_is_exact_in_float64():
+    with jax.enable_x64(True):
+        v = jnp.array([[0.02, -0.01, 0.03], [0.3, 0.2, -0.1]], jnp.float64)
+        np.testing.assert_allclose(rot.quat_from_small_rotvec(v), rot.quat_from_rotvec(v), rtol=0, atol=1e-15)

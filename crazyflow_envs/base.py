@@ -19,6 +19,7 @@ from crazyflow_envs.tasks.task import Task, base_obs_space
 from sim import Control, Dynamics, Sim
 from sim import randomize as sim_randomize
 from sim.config import parse_enum
+from sim.packed_step import PackedSpec
 
 _RANDOMIZERS = {
     "mass": sim_randomize.randomize_mass,
@@ -134,7 +135,11 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
         self._step_fn = core.compiled_step(self.cfg)
         self._packed_step_fn = core.compiled_packed_step(self.cfg)
         self._reset_fn = core.compiled_reset(self.cfg)
-        self._state: core.EnvState | None = None
+        self._state: core.EnvState | None = None  # None before the first reset; stale while `_parts` is newer
+        self._parts: tuple | None = None  # the state packed by `_spec` between NumPy-output steps
+        self._state_is_stale = False
+        self._spec: PackedSpec | None = None
+        self._default_parts: tuple | None = None  # (default SimData, its spec, its parts)
         self._closed = False
 
     # Configuration helpers -------------------------------------------------------------------
@@ -195,11 +200,10 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
         if self._state is None or seed is not None:
             sim_seed = int(seed) if seed is not None else int(self.np_random.integers(2**31))
             self.sim.seed(sim_seed)
-            self._state = core.init_state(self.cfg, self.sim.data, self._ranges)
+            self._set_state(core.init_state(self.cfg, self.sim.data, self._ranges))
             mask = self._reset_mask(None)
-        self._state = self._state.replace(ranges=self._ranges)
-        self._state, obs = self._reset_fn(self._state, self.sim.default_data, mask)
-        self.sim.data = self._state.sim
+        state, obs = self._reset_fn(self.state.replace(ranges=self._ranges), self.sim.default_data, mask)
+        self._set_state(state)
         return self._out(obs), {}
 
     def _reset_mask(self, mask: Any) -> jax.Array:  # noqa: ANN401
@@ -223,12 +227,34 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
             raise RuntimeError("call reset() before step()")
         actions = self._check_actions(actions)
         if self.jax_outputs:
-            self._state, out = self._step_fn(self._state, self.sim.default_data, actions)
-        else:  # NumPy outputs: one host copy per dtype, not one per array
-            self._state, buffers, layout = self._packed_step_fn(self._state, self.sim.default_data, actions)
-            out = transfer.unpack(layout, jax.device_get(buffers))
-        self.sim.data = self._state.sim
-        return out
+            state, out = self._step_fn(self.state, self.sim.default_data, actions)
+            self._set_state(state)
+            return out
+        # NumPy outputs: the state stays packed from step to step and the outputs come back in one
+        # host copy per dtype; the sim's own view of its data is unpacked only if someone reads it.
+        if self._parts is None:
+            if self._spec is None:
+                self._spec = core.state_spec(self.cfg, self._state, self.sim.default_data, actions)
+            self._parts = core.pack_parts(self._spec, self._state)
+        default_spec, default_parts = self._packed_default()
+        self._parts, buffers, layout = self._packed_step_fn(
+            self._parts, default_parts, actions, spec=self._spec, default_spec=default_spec
+        )
+        self._state_is_stale = True
+        self.sim._defer_data(lambda: self.state.sim)
+        return transfer.unpack(layout, jax.device_get(buffers))
+
+    def _set_state(self, state: core.EnvState) -> None:
+        self._state, self._parts, self._state_is_stale = state, None, False
+        self.sim.data = state.sim
+
+    def _packed_default(self) -> tuple[PackedSpec, tuple]:
+        """The sim's default data packed (once per default: it changes only when someone assigns it)."""
+        default = self.sim.default_data
+        if self._default_parts is None or self._default_parts[0] is not default:
+            spec = core.constant_spec(default, self.num_envs)
+            self._default_parts = (default, spec, core.pack_parts(spec, default))
+        return self._default_parts[1], self._default_parts[2]
 
     def _check_actions(self, actions: Any) -> jax.Array:  # noqa: ANN401
         expected = (self.num_envs, ACTION_SIZE)
@@ -242,10 +268,13 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
                 raise ValueError(f"actions must be a numeric array of shape {expected}, got dtype {arr.dtype}")
         if tuple(arr.shape) != expected:
             raise ValueError(f"actions must have shape {expected}, got {tuple(arr.shape)}")
+        dtype = self._state.prev_action.dtype
         if isinstance(arr, jax.Array):
-            return self.sim._place(arr.astype(self._state.prev_action.dtype))
-        # A NumPy cast, then one transfer: cheaper than building a JAX array first and moving it.
-        return self.sim._place(np.asarray(arr, self._state.prev_action.dtype))
+            return self.sim._place(arr.astype(dtype))
+        arr = np.asarray(arr, dtype)
+        # On one device the compiled step takes the NumPy array as an argument, which is cheaper
+        # than a separate transfer first (BENCHMARKS.md, "Latency"); shards need placing.
+        return arr if len(self.sim.devices) == 1 else self.sim._place(arr)
 
     def _out(self, tree: Any) -> Any:  # noqa: ANN401
         return tree if self.jax_outputs else jax.device_get(tree)
@@ -262,7 +291,7 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
         if not self._closed:
             self.sim.close()
             self._closed = True
-            self._state = None
+            self._state = self._parts = self._default_parts = None
 
     def _check_open(self) -> None:
         if self._closed:
@@ -275,4 +304,6 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
         """The current env state pytree (for functional use)."""
         if self._state is None:
             raise RuntimeError("call reset() first")
+        if self._state_is_stale:
+            self._state, self._state_is_stale = core.unpack_parts(self._spec, self._parts), False
         return self._state

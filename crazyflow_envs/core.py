@@ -18,7 +18,8 @@ import jax.numpy as jnp
 from crazyflow_envs import transfer
 from crazyflow_envs.actions import ACTION_SIZE, ActionScale, action_to_command
 from crazyflow_envs.tasks.task import Ranges, Task, TaskState, base_obs_space, is_finite
-from sim import Control, Dynamics
+from sim import Control, Dynamics, packed_step
+from sim.packed_step import PackedSpec
 from sim.state import SimData, stage_command
 from sim.structs import pytree_dataclass
 
@@ -67,16 +68,54 @@ def _select(mask: jax.Array, new: Any, old: Any) -> Any:  # noqa: ANN401
     return jax.tree.map(lambda n, o: jnp.where(mask.reshape(mask.shape + (1,) * (n.ndim - 1)), n, o), new, old)
 
 
+#: Batches from this many worlds up sample new episodes for a few worlds only when few reset
+#: (`_sample_episodes`); below it sampling every world is as cheap.
+COMPACT_RESET_MIN_WORLDS = 256
+
+
+def _sample_episodes(
+    cfg: EnvConfig, key: jax.Array, sim: SimData, task: TaskState, ranges: Ranges, mask: jax.Array
+) -> tuple[Any, TaskState]:
+    """(states, task state) with a new episode sampled in the masked worlds, the rest as they were.
+
+    An autoreset runs at every env step and usually resets a few worlds, while sampling draws
+    random numbers for every world it is given (about a third of a 1024-env step on the 2-core
+    CPU, BENCHMARKS.md "Env step"). So with up to `n // 16` masked worlds, only those are
+    gathered, sampled and scattered back; with more, every world is sampled and the masked kept.
+    """
+    n = mask.shape[0]
+
+    def every_world(_: None) -> tuple[Any, TaskState]:
+        new_sim, new_task = cfg.task.reset(key, sim, task, ranges)
+        return _select(mask, new_sim.states, sim.states), _select(mask, new_task, task)
+
+    if n < COMPACT_RESET_MIN_WORLDS:
+        return every_world(None)
+    room = n // 16
+
+    def few_worlds(_: None) -> tuple[Any, TaskState]:
+        idx = jnp.nonzero(mask, size=room, fill_value=n)[0]  # padding points past the end: dropped below
+        take = jnp.minimum(idx, n - 1)
+        picked = jax.tree.map(lambda x: x[take] if x.ndim and x.shape[0] == n else x, (sim, task))
+        new_sim, new_task = cfg.task.reset(key, *picked, ranges)  # unused gathers are compiled away
+
+        def put(old: jax.Array, new: jax.Array) -> jax.Array:
+            return old.at[idx].set(new, mode="drop")
+
+        return jax.tree.map(put, sim.states, new_sim.states), jax.tree.map(put, task, new_task)
+
+    return jax.lax.cond(jnp.sum(mask) <= room, few_worlds, every_world, None)
+
+
 def reset_worlds(cfg: EnvConfig, state: EnvState, default_sim: SimData, mask: jax.Array) -> EnvState:
     """Start a new episode in the masked worlds; every other world is left exactly as it was."""
     sim = cfg.sim_reset(state.sim, default_sim, mask)
     key, sub = jax.random.split(sim.core.rng_key)
     sim = sim.replace(core=sim.core.replace(rng_key=key))
-    new_sim, new_task = cfg.task.reset(sub, sim, state.task, state.ranges)
-    sim = sim.replace(states=_select(mask, new_sim.states, sim.states))
+    states, task = _sample_episodes(cfg, sub, sim, state.task, state.ranges, mask)
     return state.replace(
-        sim=sim,
-        task=_select(mask, new_task, state.task),
+        sim=sim.replace(states=states),
+        task=task,
         steps=jnp.where(mask, 0, state.steps),
         prev_action=jnp.where(mask[:, None], 0.0, state.prev_action),
         done=jnp.where(mask, False, state.done),
@@ -155,10 +194,68 @@ def compiled_step(cfg: EnvConfig) -> Callable:
     return jax.jit(functools.partial(step, cfg))
 
 
+def state_spec(cfg: EnvConfig, state: EnvState, default_sim: SimData, action: Any) -> PackedSpec:  # noqa: ANN401
+    """Which leaves of `state` a `step` changes: those travel packed between packed steps (traced once)."""
+    changed: list[bool] = []
+
+    def probe(state: EnvState, default_sim: SimData, action: jax.Array) -> None:
+        new, _ = step(cfg, state, default_sim, action)
+        changed.extend(a is not b for a, b in zip(jax.tree.leaves(new), jax.tree.leaves(state), strict=True))
+
+    jax.eval_shape(probe, state, default_sim, action)
+    return packed_step.spec_of(state, changed, [False] * len(changed), state.steps.shape[0])
+
+
+def constant_spec(tree: Any, n_worlds: int) -> PackedSpec:  # noqa: ANN401
+    """A spec that packs every leaf of `tree` with the world axis (for inputs such as the default sim)."""
+    every = [True] * len(jax.tree.leaves(tree))
+    return packed_step.spec_of(tree, every, every, n_worlds)
+
+
 @functools.cache
 def compiled_packed_step(cfg: EnvConfig) -> Callable:
-    """`step` for `cfg` with its outputs packed for one host copy per dtype (`transfer.packed_step`)."""
-    return transfer.packed_step(functools.partial(step, cfg))
+    """`step` for `cfg` on packed state, with packed outputs: few arrays per call in and out.
+
+    Returns `(state_parts, default_parts, action, *, spec, default_spec) -> (state_parts, buffers,
+    layout)`, where `*_parts` are `(buffers, loose, fixed)` of a `PackedSpec` (see
+    `sim.packed_step`) and `unpack(layout, jax.device_get(buffers))` gives the step's outputs as
+    NumPy. At 1024 envs on the 2-core CPU the call otherwise took 81 arrays in and 48 out, about
+    1.7 us each, and the per-leaf selects of the autoreset ran as separate kernels; packed, they
+    fuse into the packing (BENCHMARKS.md, "Env step").
+    """
+    layouts: dict[tuple, transfer.Layout] = {}  # filled while tracing
+
+    @functools.partial(jax.jit, static_argnames=("spec", "default_spec"))
+    def run(
+        parts: tuple, default_parts: tuple, action: jax.Array, spec: PackedSpec, default_spec: PackedSpec
+    ) -> tuple[tuple, tuple[jax.Array, ...]]:
+        state = _assemble(spec, parts)
+        new, out = step(cfg, state, _assemble(default_spec, default_parts), jnp.asarray(action))
+        layout = layouts[(spec, action.shape)] = transfer.layout_of(out, action.shape[0])
+        return spec.split(new), transfer.pack(layout, out)
+
+    def call(parts: tuple, default_parts: tuple, action: Any, spec: PackedSpec, default_spec: PackedSpec) -> tuple:  # noqa: ANN401
+        (buffers, loose), out = run(parts, default_parts, action, spec=spec, default_spec=default_spec)
+        return (buffers, loose, parts[2]), out, layouts[(spec, action.shape)]
+
+    return call
+
+
+def _assemble(spec: PackedSpec, parts: tuple) -> Any:  # noqa: ANN401
+    buffers, loose, fixed = parts
+    return spec.assemble(fixed, jax.tree.leaves(transfer.unpack(spec.layout, buffers)), loose)
+
+
+def pack_parts(spec: PackedSpec, tree: Any) -> tuple:  # noqa: ANN401
+    """(buffers, loose, fixed) of `tree` under `spec`: what `compiled_packed_step` takes."""
+    buffers, loose = packed_step.split(tree, spec)
+    return buffers, loose, spec.fixed(tree)
+
+
+def unpack_parts(spec: PackedSpec, parts: tuple) -> Any:  # noqa: ANN401
+    """The tree back from `pack_parts` (or a packed step's) parts."""
+    buffers, loose, fixed = parts
+    return spec.assemble(fixed, packed_step.unpack_leaves(buffers, spec), loose)
 
 
 @functools.cache

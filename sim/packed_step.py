@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from collections.abc import Sequence
 from typing import Any
 
 import jax
@@ -33,38 +34,65 @@ Buffers = tuple[jax.Array, ...]
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class PackedSpec:
-    """Which leaves of a `SimData` travel packed (a static argument of the packed step).
+    """Which leaves of a pytree (a `SimData`, an env's state) travel packed (a static argument of a packed step).
 
     Compared and hashed by identity: `packed_spec` hands out one object per distinct spec, so
     `Sim.step` can tell "same spec" with `is` and the jit cache lookup hashes no tuples.
 
     Attributes:
-        treedef: structure of the `SimData`.
+        treedef: structure of the tree.
         packed: per leaf, whether it lives in the buffers (it changes and has the world axis).
         loose: per leaf, whether it changes but has no world axis (the scalar MJX flag): such
             leaves travel as arrays of their own.
         layout: where the packed leaves sit in the buffers.
+        key_impls: per leaf, the PRNG implementation of a typed-key leaf, else None. Loose keys
+            travel as their raw key data: a typed key returned from a compiled call costs tens
+            of microseconds of Python (building the key array) on every call.
     """
 
     treedef: Any
     packed: tuple[bool, ...]
     loose: tuple[bool, ...]
     layout: Layout
+    key_impls: tuple[Any, ...]
 
-    def split(self, data: SimData) -> tuple[Buffers, list[jax.Array]]:
-        """(buffers of the packed leaves, the loose leaves); call inside `jax.jit`."""
+    def split(self, data: Any) -> tuple[Buffers, list[jax.Array]]:  # noqa: ANN401
+        """(buffers of the packed leaves, the loose leaves) of a tree of this spec; call inside `jax.jit`."""
         leaves = jax.tree.leaves(data)
         picked = [leaf for leaf, p in zip(leaves, self.packed, strict=True) if p]
-        return pack(self.layout, picked), [leaf for leaf, lo in zip(leaves, self.loose, strict=True) if lo]
+        loose = [
+            leaf if impl is None else jax.random.key_data(leaf)
+            for leaf, lo, impl in zip(leaves, self.loose, self.key_impls, strict=True)
+            if lo
+        ]
+        return pack(self.layout, picked), loose
 
-    def join(self, base: SimData, packed: list[jax.Array], loose: list[jax.Array]) -> SimData:
+    def join(self, base: Any, packed: list[jax.Array], loose: list[jax.Array]) -> Any:  # noqa: ANN401
         """`base` with its packed and loose leaves replaced by `packed` and `loose`."""
-        it_packed, it_loose = iter(packed), iter(loose)
+        return self.assemble(self.fixed(base), packed, loose)
+
+    def fixed(self, tree: Any) -> list[jax.Array]:  # noqa: ANN401
+        """The leaves of `tree` that a step leaves as they are (neither packed nor loose)."""
+        return [
+            leaf for leaf, p, lo in zip(jax.tree.leaves(tree), self.packed, self.loose, strict=True) if not (p or lo)
+        ]
+
+    def assemble(self, fixed: list[jax.Array], packed: list[jax.Array], loose: list[jax.Array]) -> Any:  # noqa: ANN401
+        """The tree from its fixed, packed and loose leaves."""
+        it_fixed, it_packed, it_loose = iter(fixed), iter(packed), iter(loose)
         leaves = [
-            next(it_packed) if p else next(it_loose) if lo else leaf
-            for leaf, p, lo in zip(jax.tree.leaves(base), self.packed, self.loose, strict=True)
+            next(it_packed) if p else _as_key(next(it_loose), impl) if lo else next(it_fixed)
+            for p, lo, impl in zip(self.packed, self.loose, self.key_impls, strict=True)
         ]
         return jax.tree.unflatten(self.treedef, leaves)
+
+
+def _as_key(leaf: jax.Array, impl: Any) -> jax.Array:  # noqa: ANN401
+    return leaf if impl is None else jax.random.wrap_key_data(leaf, impl=impl)
+
+
+def _key_impl(leaf: Any) -> Any:  # noqa: ANN401
+    return jax.random.key_impl(leaf) if jax.dtypes.issubdtype(leaf.dtype, jax.dtypes.prng_key) else None
 
 
 _SPECS: dict[tuple, PackedSpec] = {}  # by (advance, control, structure, n_steps)
@@ -81,15 +109,24 @@ def packed_spec(advance: StepFn, control: Control, data: SimData, n_steps: int) 
     key = (advance, control, treedef, n_steps, tuple((x.shape, x.dtype) for x in leaves))
     if key not in _SPECS:
         changed = changed_leaves(advance, data, n_steps)
-        flags = stage_command(jax.tree.unflatten(treedef, [False] * len(leaves)), True, control)
-        staged = jax.tree.leaves(flags)
-        n = data.core.n_worlds
-        with_axis = [x.ndim > 0 and x.shape[0] == n for x in leaves]
-        packed = tuple((c or s) and w for c, s, w in zip(changed, staged, with_axis, strict=True))
-        loose = tuple(c and not w for c, w in zip(changed, with_axis, strict=True))
-        fields = (treedef, packed, loose, layout_of([x for x, p in zip(leaves, packed, strict=True) if p], n))
-        _SPECS[key] = _DISTINCT.setdefault(fields, PackedSpec(*fields))
+        staged = jax.tree.leaves(stage_command(jax.tree.unflatten(treedef, [False] * len(leaves)), True, control))
+        _SPECS[key] = spec_of(data, changed, staged, data.core.n_worlds)
     return _SPECS[key]
+
+
+def spec_of(tree: Any, changed: Sequence[bool], written: Sequence[bool], n_worlds: int) -> PackedSpec:  # noqa: ANN401
+    """The spec of `tree` (any pytree) whose `changed` leaves a step returns anew.
+
+    Changed leaves with the world axis first are packed, other changed leaves travel loose;
+    `written` marks further leaves to pack (written between steps, such as a staged command).
+    """
+    leaves, treedef = jax.tree.flatten(tree)
+    with_axis = [x.ndim > 0 and x.shape[0] == n_worlds for x in leaves]
+    packed = tuple((c or s) and w for c, s, w in zip(changed, written, with_axis, strict=True))
+    loose = tuple(c and not w for c, w in zip(changed, with_axis, strict=True))
+    layout = layout_of([x for x, p in zip(leaves, packed, strict=True) if p], n_worlds)
+    fields = (treedef, packed, loose, layout, tuple(_key_impl(x) for x in leaves))
+    return _DISTINCT.setdefault(fields, PackedSpec(*fields))
 
 
 @functools.cache
@@ -124,10 +161,11 @@ def split(data: SimData, spec: PackedSpec) -> tuple[Buffers, list[jax.Array]]:
 
 
 @functools.partial(jax.jit, static_argnames="spec")
-def _unpack_leaves(buffers: Buffers, spec: PackedSpec) -> list[jax.Array]:
+def unpack_leaves(buffers: Buffers, spec: PackedSpec) -> list[jax.Array]:
+    """The packed leaves of `spec` from its buffers, as a compiled call."""
     return jax.tree.leaves(unpack(spec.layout, buffers))
 
 
 def join(spec: PackedSpec, base: SimData, buffers: Buffers, loose: list[jax.Array]) -> SimData:
     """Leave the packed form: `base` with the leaves the buffers and `loose` hold."""
-    return spec.join(base, _unpack_leaves(buffers, spec), loose)
+    return spec.join(base, unpack_leaves(buffers, spec), loose)

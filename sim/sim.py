@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import jax
@@ -230,6 +231,7 @@ class Sim:
         step changes packed between steps and a command given as NumPy on the host until the next
         step: reading `data` unpacks both, which costs one compiled call after a step.
         """
+        self._take_deferred()
         if self._packed is not None and self._stale:
             spec, buffers, loose = self._packed
             self._data = packed_step.join(spec, self._data, buffers, loose)
@@ -247,12 +249,27 @@ class Sim:
         self._stale = False  # whether `_packed` is newer than `_data`
         self._pending_cmd: np.ndarray | jax.Array | None = None  # a command not yet staged in `_data`
         self._specs: dict[int, packed_step.PackedSpec] = {}  # per n_steps, for this data's structure
+        self._deferred: Callable[[], SimData] | None = None  # produces the data on the next read
+
+    def _defer_data(self, source: Callable[[], SimData]) -> None:
+        """Let `source()` produce `data` when it is next needed.
+
+        For an env that steps this sim's data inside its own compiled step and keeps it packed
+        (crazyflow_envs/base.py): the sim's view is unpacked only if someone reads it.
+        """
+        self._deferred = source
+
+    def _take_deferred(self) -> None:
+        if self._deferred is not None:
+            source, self._deferred = self._deferred, None
+            self.data = source()
 
     def step(self, n_steps: int = 1) -> None:
         """Advance every world by `n_steps` sim steps of 1/freq s."""
         self._check_open()
         if isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
             raise ValueError(f"n_steps must be an integer >= 1, got {n_steps!r}")
+        self._take_deferred()
         if not self._packs:
             self.data = self._step(self.data, n_steps=int(n_steps))
             return
@@ -298,7 +315,8 @@ class Sim:
     # Commands -----------------------------------------------------------------------------------
 
     def state_control(self, cmd: jax.Array | np.ndarray) -> None:
-        """Stage a state command (n_worlds, n_drones, 13):
+        """Stage a state command (n_worlds, n_drones, 13).
+
         [x, y, z m, vx, vy, vz m/s, ax, ay, az m/s^2, yaw rad, roll_rate, pitch_rate, yaw_rate rad/s].
         """
         self._stage(Control.state, cmd)
@@ -326,6 +344,7 @@ class Sim:
         shape = tuple(getattr(cmd, "shape", np.shape(cmd)))
         if shape != expected:
             raise ValueError(f"cmd for {mode.value}_control must have shape {expected}, got {shape}")
+        self._take_deferred()
         dtype = self._data.states.pos.dtype
         if not isinstance(cmd, jax.Array):
             arr = np.asarray(cmd)

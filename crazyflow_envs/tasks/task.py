@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 from gymnasium import spaces
 
+from sim import fastmath
 from sim.rotation import quat_from_rotvec, quat_multiply, quat_to_matrix
 from sim.state import SimData
 
@@ -125,17 +126,17 @@ class Task:
 def sample_start_state(key: jax.Array, sim: SimData, ranges: Ranges) -> SimData:
     """Uniform start position and velocity, random tilt up to `max_start_angle` [rad], yaw uniform."""
     s = sim.states
-    w = s.pos.shape[0]
-    k_pos, k_vel, k_axis, k_ang, k_yaw = jax.random.split(key, 5)
-    shape, dt = (w, 1, 3), s.pos.dtype
-    pos = jax.random.uniform(k_pos, shape, dt, ranges["pos_min"], ranges["pos_max"])
-    vel = jax.random.uniform(k_vel, shape, dt, ranges["vel_min"], ranges["vel_max"])
-    axis = jax.random.normal(k_axis, shape, dt).at[..., 2].set(0.0)
-    axis = axis / jnp.maximum(jnp.linalg.norm(axis, axis=-1, keepdims=True), 1e-6)
-    tilt = jax.random.uniform(k_ang, (w, 1, 1), dt, 0.0, 1.0) * ranges["max_start_angle"]
-    yaw = jax.random.uniform(k_yaw, (w, 1, 1), dt, -jnp.pi, jnp.pi)
-    yaw_quat = quat_from_rotvec(jnp.zeros_like(axis).at[..., 2:3].set(yaw))
-    quat = quat_multiply(yaw_quat, quat_from_rotvec(axis * tilt))
+    # One draw for everything: each random call is a handful of kernels, and the autoreset runs
+    # this at every env step (BENCHMARKS.md, "Env step").
+    u = jax.random.uniform(key, (s.pos.shape[0], 1, 9), s.pos.dtype)
+    pos = ranges["pos_min"] + u[..., 0:3] * (ranges["pos_max"] - ranges["pos_min"])
+    vel = ranges["vel_min"] + u[..., 3:6] * (ranges["vel_max"] - ranges["vel_min"])
+    sin_h, cos_h = fastmath.sincos(2 * jnp.pi * u[..., 6:7])  # tilt axis: a uniform horizontal direction
+    tilt = u[..., 7:8] * ranges["max_start_angle"]
+    yaw = jnp.pi * (2 * u[..., 8:9] - 1)
+    zeros = jnp.zeros_like(tilt)
+    yaw_quat = quat_from_rotvec(jnp.concatenate([zeros, zeros, yaw], axis=-1))
+    quat = quat_multiply(yaw_quat, quat_from_rotvec(jnp.concatenate([cos_h, sin_h, zeros], axis=-1) * tilt))
     return sim.replace(states=s.replace(pos=pos, vel=vel, quat=quat))
 
 

@@ -35,21 +35,50 @@ def test_pack_unpack_round_trip_keeps_values_shapes_and_dtypes():
         transfer.layout_of({"scalar": jnp.zeros(())}, n)
 
 
+# 320 envs: the packed state and the compact autoreset (a few worlds resampled) both take part.
+@pytest.mark.parametrize("n", [6, 320])
 @pytest.mark.parametrize("mode", ["NextStep", "SameStep"])
-def test_numpy_outputs_equal_the_jax_outputs(mode):
-    kw = {"num_envs": 6, "autoreset_mode": mode, "max_episode_time": 0.2}  # episodes end within the run
+def test_numpy_outputs_equal_the_jax_outputs(mode, n):
+    # At 320 envs a few worlds cut their thrust and hit the floor at scattered steps (their start
+    # heights differ), and truncation at step 50 ends all the others at once.
+    steps, episode_time = (15, 0.2) if n == 6 else (60, 1.0)
+    kw = {"num_envs": n, "autoreset_mode": mode, "max_episode_time": episode_time}
     numpy_env = gymnasium.make_vec("DroneReachPos-v0", **kw)
     jax_env = gymnasium.make_vec("DroneReachPos-v0", jax_outputs=True, **kw)
     numpy_env.reset(seed=3)
     jax_env.reset(seed=3)
     rng = np.random.default_rng(1)
-    for _ in range(15):
-        a = rng.uniform(-1, 1, (6, 4)).astype(np.float32)
+    falling = np.arange(n) % 20 == 0
+    ended = []
+    for _ in range(steps):
+        a = rng.uniform(-1, 1, (n, 4)).astype(np.float32)
+        a[falling, 3] = -1.0
         ours, ref = numpy_env.step(a), jax.device_get(jax_env.step(a))
         assert jax.tree.structure(ours) == jax.tree.structure(ref)
         for x, y in zip(jax.tree.leaves(ours), jax.tree.leaves(ref), strict=True):
             assert isinstance(x, np.ndarray) and x.dtype == y.dtype and x.shape == y.shape
-            np.testing.assert_array_equal(x, y)
+            _assert_same(x, y)
+        ended.append(int(np.sum(ours[2] | ours[3])))
+    if n > 6:  # some steps end a few episodes (few worlds resampled), one ends most of them (all resampled)
+        assert 0 < min(e for e in ended if e) <= n // 16 < max(ended)
+    # The packed env's state, and its sim's view of it, are the unpacked env's.
+    ours_state, ref_state = numpy_env.unwrapped.state, jax_env.unwrapped.state
+    for x, y in zip(jax.tree.leaves(ours_state), jax.tree.leaves(ref_state), strict=True):
+        _assert_same(np.asarray(_raw(x)), np.asarray(_raw(y)))
+    _assert_same(np.asarray(numpy_env.unwrapped.sim.data.states.pos), np.asarray(ref_state.sim.states.pos))
+
+
+def _assert_same(x: np.ndarray, y: np.ndarray) -> None:
+    """Flags and counters exactly; floats to float32 rounding: the two paths are separately compiled
+    programs, and XLA may order a sum differently in each."""
+    if np.issubdtype(x.dtype, np.floating):
+        np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-6)
+    else:
+        np.testing.assert_array_equal(x, y)
+
+
+def _raw(x: jax.Array) -> jax.Array:
+    return jax.random.key_data(x) if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key) else x
 
 
 def test_swarm_numpy_outputs_equal_the_unpacked_step():

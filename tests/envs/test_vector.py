@@ -133,3 +133,35 @@ def test_masked_reset_touches_only_masked_envs():
     for k in obs:
         np.testing.assert_array_equal(new[k][~mask], obs[k][~mask])
         assert not np.allclose(new[k][mask], obs[k][mask]) or k == "quat"
+
+
+@pytest.mark.parametrize("n_reset", [1, 7, 100])  # up to n // 16 = 16: only those worlds are resampled
+def test_autoreset_samples_fresh_episodes_in_exactly_the_reset_worlds(n_reset):
+    from crazyflow_envs import core
+
+    n = 256
+    env = gymnasium.make_vec("DroneReachPos-v0", num_envs=n)
+    env.reset(seed=0)
+    for _ in range(3):
+        env.step(np.full((n, 4), 0.3, np.float32))
+    before = env.unwrapped.state
+    mask = np.zeros(n, bool)
+    mask[np.random.default_rng(n_reset).choice(n, n_reset, replace=False)] = True
+    after = core.reset_worlds(env.unwrapped.cfg, before, env.unwrapped.sim.default_data, jax.numpy.asarray(mask))
+    for name in ("pos", "vel", "quat", "ang_vel"):
+        old, new = (np.asarray(getattr(s.sim.states, name))[:, 0] for s in (before, after))
+        np.testing.assert_array_equal(new[~mask], old[~mask])
+        assert not np.any(np.all(new[mask] == old[mask], axis=-1))
+    np.testing.assert_array_equal(np.asarray(after.task["goal"])[~mask], np.asarray(before.task["goal"])[~mask])
+    np.testing.assert_array_equal(np.asarray(after.steps), np.where(mask, 0, np.asarray(before.steps)))
+    # The fresh episodes come from the reset ranges, and every world gets its own.
+    pos, vel, goal = (
+        np.asarray(x)[mask] for x in (after.sim.states.pos[:, 0], after.sim.states.vel[:, 0], after.task["goal"])
+    )
+    assert np.all((pos >= [-1, -1, 1]) & (pos <= [1, 1, 2])) and np.all(np.abs(vel) <= 0.5)
+    assert np.all((goal >= [-1, -1, 0.5]) & (goal <= [1, 1, 1.5]))
+    assert len(np.unique(pos[:, 0])) == n_reset and len(np.unique(goal[:, 0])) == n_reset
+    quat = np.asarray(after.sim.states.quat[:, 0])[mask]
+    np.testing.assert_allclose(np.linalg.norm(quat, axis=-1), 1.0, atol=1e-6)
+    cos_tilt = 1 - 2 * (quat[:, 0] ** 2 + quat[:, 1] ** 2)  # z of the body z axis
+    assert np.all(cos_tilt >= np.cos(0.2) - 1e-6)

@@ -126,6 +126,7 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
             weights=tuple(self._weights(task, reward_weights).items()),
             sim_step=self.sim.build_step_fn(),
             sim_reset=self.sim.build_reset_fn(),
+            compact_reset=len(self.sim.devices) == 1,
         )
         self._ranges = self._validated_ranges(task.default_ranges(), ranges, "constructor argument")
         self.single_observation_space = spaces.Dict(base_obs_space() | task.extra_obs_space())

@@ -40,6 +40,9 @@ class EnvConfig:
     weights: tuple[tuple[str, float], ...]
     sim_step: Callable[[SimData, int], SimData]
     sim_reset: Callable[[SimData, SimData, jax.Array], SimData]
+    # Resample only the few reset worlds (`_sample_episodes`); off for envs split over several
+    # devices, where counting the reset worlds would be an all-reduce in every step (`sim.stages.SHARDED`).
+    compact_reset: bool = True
 
 
 @pytree_dataclass
@@ -89,7 +92,7 @@ def _sample_episodes(
         new_sim, new_task = cfg.task.reset(key, sim, task, ranges)
         return _select(mask, new_sim.states, sim.states), _select(mask, new_task, task)
 
-    if n < COMPACT_RESET_MIN_WORLDS:
+    if n < COMPACT_RESET_MIN_WORLDS or not cfg.compact_reset:
         return every_world(None)
     room = n // 16
 

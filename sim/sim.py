@@ -25,6 +25,7 @@ from sim.config import (
 from sim.params import check_drone, make_params
 from sim.sharding import place, select_devices
 from sim.stages import (
+    SHARDED,
     StageFn,
     clip_floor,
     increment_steps,
@@ -32,6 +33,7 @@ from sim.stages import (
     make_control_stages,
     make_integrate_stage,
     make_refresh_deriv,
+    twin,
 )
 from sim.state import CMD_SIZE, SimData, make_controls, make_core, make_state, make_state_deriv, stage_command
 from sim.step import ResetStageFn, StepFn, compile_reset, compile_step
@@ -168,6 +170,8 @@ class Sim:
     def build_step_fn(self) -> StepFn:
         """Compose `step_pipeline` into the pure, jitted `(data, n_steps) -> data` used by `step`."""
         stages = tuple(self.step_pipeline.values())
+        if len(self.devices) > 1:  # built-in stages without cross-device gates (`sim.stages.SHARDED`)
+            stages = tuple(twin(stage, SHARDED) or stage for stage in stages)
         data = self.data  # leave the packed form of the previous pipeline
         self._step = compile_step(stages, make_refresh_deriv(self.dynamics), self.step_kernel)
         self._packs = len(self.devices) == 1 and self._n_worlds * self._n_drones <= packed_step.MAX_PACKED_DRONES

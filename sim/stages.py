@@ -44,7 +44,8 @@ class ArrayKit:
         select: `select(due, new, old)`, per world: new where due, else old (vectors or scalars).
         where: `where(cond, new, old)`, elementwise over vector `old`, cond a per-drone scalar.
         clip: `clip(v, lo, hi)` of a vector between per-drone scalars.
-        any_due: whether any world of `due` is due (a traced boolean).
+        any_due: whether any world of `due` is due (a traced boolean); None: controllers are not
+            gated, they run at every sim step and select per world (`SHARDED`).
         dynamics, integrators: the models and integrators of `sim.dynamics` / `sim.integration`.
         state2attitude, attitude2force_torque, force_torque2rotor_vel: the Mellinger controller.
     """
@@ -56,7 +57,7 @@ class ArrayKit:
     select: Callable[[jax.Array | None, Any, Any], Any]
     where: Callable[[jax.Array, Any, Any], Any]
     clip: Callable[[Any, Any, Any], Any]
-    any_due: Callable[[jax.Array], jax.Array]
+    any_due: Callable[[jax.Array], jax.Array] | None
     dynamics: Mapping[Dynamics, Callable]
     integrators: Mapping[Integrator, Callable]
     state2attitude: Callable
@@ -91,6 +92,12 @@ AOS = ArrayKit(
     force_torque2rotor_vel=mellinger.force_torque2rotor_vel,
 )
 
+#: `AOS` for a sim split over several devices. Its controllers are not gated: the gate's "is any
+#: world due" is an all-reduce between the devices inside the step's loop, and on XLA's CPU
+#: runtime (jax 0.10) consecutive steps of such a program deadlocked in that all-reduce after a
+#: few hundred calls (2 devices, 4096 worlds, state control; reproduced at the previous commit).
+SHARDED = dataclasses.replace(AOS, any_due=None)
+
 
 def is_due(sim_steps: jax.Array, last_tick: jax.Array, period: int) -> jax.Array:
     """(W, 1) bool: worlds whose controller ticks at this step (period in sim steps)."""
@@ -109,7 +116,7 @@ def _gated(kit: ArrayKit, due: jax.Array | None, tick: StageFn, data: SimData) -
     identity, so the step can tell loop invariants (parameters, untouched commands) from what
     changes. `tick` selects per world with `due` itself, so skipping it changes no result.
     """
-    if due is None:
+    if due is None or kit.any_due is None:
         return tick(data)
     leaves, treedef = jax.tree.flatten(data.controls)
     written = [a is not b for a, b in zip(jax.tree.leaves(tick(data).controls), leaves, strict=True)]

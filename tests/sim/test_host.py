@@ -57,6 +57,38 @@ def test_large_sims_spread_over_the_devices_with_the_same_trajectories():
     assert proc.returncode == 0 and "sharded ok" in proc.stdout, proc.stderr[-3000:]
 
 
+GATED_AND_SHARDED = """
+    import jax, numpy as np
+    from sim import Sim
+    cmd = np.tile(np.array([0.2, -0.1, 1.2, 0, 0, 0, 0, 0, 0, 0.3, 0, 0, 0], np.float32), (1024, 1, 1))
+    sims = [Sim(n_worlds=1024, control="state", devices=d) for d in (2, 1)]
+    hlo = sims[0]._step.lower(sims[0].data, n_steps=10).compile().as_text()
+    assert "all-reduce" not in hlo, "a sharded step must not talk between devices"
+    for sim in sims:
+        sim.state_control(cmd)
+        for _ in range(300):  # hundreds of calls in flight: where the gated step used to deadlock
+            sim.step(10)
+    # Gated (one device) and ungated (two) are separately compiled programs: the same to rounding
+    # (the drones hover at the setpoint after 60 s: velocities ~1e-5 m/s differ in their last digits).
+    for a, b in zip(jax.tree.leaves(sims[0].data.states), jax.tree.leaves(sims[1].data.states)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-4)
+    # An env split over both devices: its autoreset does not count the reset worlds across them.
+    import gymnasium, crazyflow_envs
+    env = gymnasium.make_vec("DroneReachPos-v0", num_envs=512, control="state", devices=2, freq=100)
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    ends = sum(int(np.sum(out[2] | out[3])) for out in (env.step(rng.uniform(-1, 1, (512, 4))) for _ in range(300)))
+    assert ends > 0 and env.unwrapped.sim.data.states.pos.sharding.num_devices == 2
+    print("gated ok")
+"""
+
+
+def test_sharded_sims_run_controllers_ungated_with_the_same_trajectories():
+    """The 100 Hz state controller's gate ("any world due?") would be an all-reduce between devices."""
+    proc = _run(GATED_AND_SHARDED, CRAZYFLOW_CPU_DEVICES="2")
+    assert proc.returncode == 0 and "gated ok" in proc.stdout, proc.stderr[-3000:]
+
+
 @pytest.mark.parametrize(
     "env_vars,script,expected",
     [

@@ -1,20 +1,21 @@
 """Shard the world axis of the sim's data over several devices.
 
-Worlds never interact, so the step needs no communication between devices: `jit` partitions it
-along the world axis once the inputs are sharded, and the outputs stay sharded. The only
-cross-world operation in the step is the `any(due)` that gates a slow controller, a one-bit
-all-reduce.
+Worlds never interact, so the step needs no communication between devices: a pipeline of
+built-in stages runs on each device's worlds on their own (`per_shard`), any other is partitioned
+by `jit` along the world axis with its controllers ungated (`sim.stages.SHARDED`), since the
+gate's "is any world due" would be an all-reduce between the devices. The outputs stay sharded.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import jax
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from sim.config import ConfigError
+from sim.structs import changed_leaves
 
 WORLD_AXIS = "worlds"
 
@@ -79,3 +80,32 @@ def place(tree: Any, n_worlds: int, devices: Sequence[jax.Device]) -> Any:  # no
         return jax.device_put(leaf, split if len(shape) >= 1 and shape[0] == n_worlds else replicated)
 
     return jax.tree.map(put, tree)
+
+
+def per_shard(advance: Callable[[Any, int], Any], devices: Sequence[jax.Device]) -> Callable[[Any, int], Any]:
+    """`advance(data, n_steps)` run by each device on its own worlds (`jax.shard_map`), never talking.
+
+    For pipelines of built-in stages, whose worlds are independent: under plain sharding the
+    controller gates' "is any world due" becomes an all-reduce between the devices in every sim
+    step, which deadlocked XLA's CPU runtime (`sim.stages.SHARDED`); here each device gates its
+    own worlds. Only the leaves `advance` writes leave the map, so the rest keep their identity.
+    """
+    mesh = Mesh(list(devices), (WORLD_AXIS,))
+    k = len(devices)
+
+    def run(data: Any, n_steps: int) -> Any:  # noqa: ANN401
+        n = data.core.n_worlds
+        leaves, treedef = jax.tree.flatten(data)
+        changed = changed_leaves(advance, data, n_steps)
+        specs = [PartitionSpec(WORLD_AXIS) if x.ndim and x.shape[0] == n else PartitionSpec() for x in leaves]
+
+        def local(*local_leaves: jax.Array) -> list[jax.Array]:
+            d = jax.tree.unflatten(treedef, list(local_leaves))
+            out = advance(d.replace(core=d.core.replace(n_worlds=n // k)), n_steps)
+            return [x for x, c in zip(jax.tree.leaves(out), changed, strict=True) if c]
+
+        out_specs = [sp for sp, c in zip(specs, changed, strict=True) if c]
+        new = iter(jax.shard_map(local, mesh=mesh, in_specs=tuple(specs), out_specs=out_specs, check_vma=False)(*leaves))
+        return jax.tree.unflatten(treedef, [next(new) if c else x for x, c in zip(leaves, changed, strict=True)])
+
+    return run

@@ -170,10 +170,18 @@ class Sim:
     def build_step_fn(self) -> StepFn:
         """Compose `step_pipeline` into the pure, jitted `(data, n_steps) -> data` used by `step`."""
         stages = tuple(self.step_pipeline.values())
-        if len(self.devices) > 1:  # built-in stages without cross-device gates (`sim.stages.SHARDED`)
-            stages = tuple(twin(stage, SHARDED) or stage for stage in stages)
+        per_shard_devices = None
+        if len(self.devices) > 1 and _has_gate(stages, self.data):
+            # No gate may become an all-reduce between devices (sim/sharding.py). With built-in
+            # stages only, each device steps its own worlds, gates included (measured 1.13x over
+            # ungated at 4096 worlds, state control); otherwise the built-in ones run ungated.
+            # Pipelines without a gate stay plainly partitioned: shard_map cost so_rpy 12 %.
+            if all(twin(stage, SHARDED) is not None for stage in stages):
+                per_shard_devices = tuple(self.devices)
+            else:
+                stages = tuple(twin(stage, SHARDED) or stage for stage in stages)
         data = self.data  # leave the packed form of the previous pipeline
-        self._step = compile_step(stages, make_refresh_deriv(self.dynamics), self.step_kernel)
+        self._step = compile_step(stages, make_refresh_deriv(self.dynamics), self.step_kernel, per_shard_devices)
         self._packs = len(self.devices) == 1 and self._n_worlds * self._n_drones <= packed_step.MAX_PACKED_DRONES
         self._packed_step = packed_step.compile_packed_step(self._step.advance, self.control)
         self.data = data  # and forget the packed specs of the old pipeline
@@ -466,3 +474,14 @@ class Sim:
     def _check_open(self) -> None:
         if self._closed:
             raise RuntimeError("this Sim was closed; create a new one")
+
+
+def _has_gate(stages: tuple[StageFn, ...], data: SimData) -> bool:
+    """Whether one sim step of `stages` branches on a traced condition (a gated controller)."""
+
+    def one_step(d: SimData) -> SimData:
+        for stage in stages:
+            d = stage(d)
+        return d
+
+    return " cond[" in str(jax.make_jaxpr(one_step)(data))

@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 
 from sim.fused import fused_advance
+from sim.sharding import per_shard
 from sim.stages import StageFn
 from sim.state import SimData
 
@@ -60,12 +61,20 @@ def make_advance(stages: tuple[StageFn, ...], finalize: Callable[[SimData], SimD
 
 
 @functools.cache
-def compile_step(stages: tuple[StageFn, ...], finalize: Callable[[SimData], SimData], kernel: str = "xla") -> StepFn:
+def compile_step(
+    stages: tuple[StageFn, ...],
+    finalize: Callable[[SimData], SimData],
+    kernel: str = "xla",
+    per_shard_devices: tuple[jax.Device, ...] | None = None,
+) -> StepFn:
     """A jitted `(data, n_steps) -> data` running `stages` n_steps times, then `finalize` once.
 
-    `kernel` is one of `STEP_KERNELS`; a pipeline with a user stage always runs on XLA.
+    `kernel` is one of `STEP_KERNELS`; a pipeline with a user stage always runs on XLA. With
+    `per_shard_devices`, each of them steps its own shard of the worlds (`sim.sharding.per_shard`).
     """
     advance = make_advance(stages, finalize, kernel)
+    if per_shard_devices is not None:
+        advance = per_shard(advance, per_shard_devices)
 
     # Leaf positions each (structure, n_steps) changes, recorded while tracing `step_changed`.
     changed: dict[tuple, tuple[bool, ...]] = {}

@@ -102,9 +102,9 @@ def quat_to_euler(q: jax.Array) -> jax.Array:
 
 def euler_to_matrix(rpy: jax.Array) -> jax.Array:
     """Rotation matrix Rz(yaw) Ry(pitch) Rx(roll) of extrinsic "xyz" Euler angles [rad]."""
-    sr, cr = fastmath.sincos(rpy[..., 0])
-    sp, cp = fastmath.sincos(rpy[..., 1])
-    sy, cy = fastmath.sincos(rpy[..., 2])
+    sines, cosines = fastmath.sincos(rpy)  # one vectorised pass over the three angles
+    sr, sp, sy = sines[..., 0], sines[..., 1], sines[..., 2]
+    cr, cp, cy = cosines[..., 0], cosines[..., 1], cosines[..., 2]
     rows = [
         jnp.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], axis=-1),
         jnp.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], axis=-1),

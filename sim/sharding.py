@@ -105,7 +105,8 @@ def per_shard(advance: Callable[[Any, int], Any], devices: Sequence[jax.Device])
             return [x for x, c in zip(jax.tree.leaves(out), changed, strict=True) if c]
 
         out_specs = [sp for sp, c in zip(specs, changed, strict=True) if c]
-        new = iter(jax.shard_map(local, mesh=mesh, in_specs=tuple(specs), out_specs=out_specs, check_vma=False)(*leaves))
+        mapped = jax.shard_map(local, mesh=mesh, in_specs=tuple(specs), out_specs=out_specs, check_vma=False)
+        new = iter(mapped(*leaves))
         return jax.tree.unflatten(treedef, [next(new) if c else x for x, c in zip(leaves, changed, strict=True)])
 
     return run

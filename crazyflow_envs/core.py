@@ -21,7 +21,7 @@ from crazyflow_envs.tasks.task import Ranges, Task, TaskState, base_obs_space, i
 from sim import Control, Dynamics, packed_step
 from sim.packed_step import PackedSpec
 from sim.state import SimData, stage_command
-from sim.structs import pytree_dataclass
+from sim.structs import changed_leaves, pytree_dataclass
 
 NEXT_STEP, SAME_STEP = "NextStep", "SameStep"  # anything else: autoreset disabled
 
@@ -199,13 +199,7 @@ def compiled_step(cfg: EnvConfig) -> Callable:
 
 def state_spec(cfg: EnvConfig, state: EnvState, default_sim: SimData, action: Any) -> PackedSpec:  # noqa: ANN401
     """Which leaves of `state` a `step` changes: those travel packed between packed steps (traced once)."""
-    changed: list[bool] = []
-
-    def probe(state: EnvState, default_sim: SimData, action: jax.Array) -> None:
-        new, _ = step(cfg, state, default_sim, action)
-        changed.extend(a is not b for a, b in zip(jax.tree.leaves(new), jax.tree.leaves(state), strict=True))
-
-    jax.eval_shape(probe, state, default_sim, action)
+    changed = changed_leaves(lambda s, _: step(cfg, s, default_sim, jnp.asarray(action))[0], state, 1)
     return packed_step.spec_of(state, changed, [False] * len(changed), state.steps.shape[0])
 
 

@@ -484,4 +484,17 @@ def _has_gate(stages: tuple[StageFn, ...], data: SimData) -> bool:
             d = stage(d)
         return d
 
-    return " cond[" in str(jax.make_jaxpr(one_step)(data))
+    return "cond" in _primitives(jax.make_jaxpr(one_step)(data).jaxpr)
+
+
+def _primitives(jaxpr: Any) -> set[str]:  # noqa: ANN401
+    """Names of the primitives in `jaxpr` and in the jaxprs nested in its equations."""
+    names = set()
+    for eqn in jaxpr.eqns:
+        names.add(eqn.primitive.name)
+        for param in eqn.params.values():
+            for sub in param if isinstance(param, (tuple, list)) else (param,):
+                inner = getattr(sub, "jaxpr", sub)
+                if hasattr(inner, "eqns"):
+                    names |= _primitives(inner)
+    return names

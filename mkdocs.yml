@@ -81,8 +81,10 @@ nav:
       - simulator/index.md
       - Dynamics models: simulator/dynamics.md
       - Control modes and frequencies: simulator/control.md
+      - Body-rate control: simulator/body-rate.md
       - Integrators: simulator/integrators.md
       - Pipelines and custom stages: simulator/pipelines.md
+      - Add a dynamics model: simulator/add-dynamics.md
       - Differentiating through the sim: simulator/gradients.md
       - Scene and sensors: simulator/scene.md
   - Tasks:

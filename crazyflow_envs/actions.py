@@ -13,6 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from sim import Control, Dynamics
+from sim.models import dynamics_model
 from sim.params import SimParams, rpm_for_thrust
 from sim.state import SimData
 
@@ -28,6 +29,7 @@ class ActionScale:
         max_yaw: yaw at |a| = 1 [rad] (attitude and state control).
         max_offset: position setpoint offset from the current position at |a| = 1 [m] (state control).
         max_torque: body torque at |a| = 1 [N m] (force_torque control).
+        max_rate: body rates [wx, wy, wz] at |a| = 1 [rad/s] (body_rate control).
 
     """
 
@@ -35,14 +37,12 @@ class ActionScale:
     max_yaw: float = float(np.pi)
     max_offset: float = 0.5
     max_torque: float = 2e-3
+    max_rate: tuple[float, float, float] = (float(np.pi), float(np.pi), float(np.pi / 2))
 
 
-def hover_thrust(params: SimParams, dynamics: Dynamics) -> jax.Array:
+def hover_thrust(params: SimParams, dynamics: Dynamics | str) -> jax.Array:
     """Collective thrust command that balances gravity, per world and drone (..., 1) [N]."""
-    weight = params.mass * jnp.linalg.norm(params.gravity, axis=-1, keepdims=True)
-    if dynamics == Dynamics.first_principles:
-        return weight
-    return (weight - params.thrust_offset) / params.thrust_gain
+    return dynamics_model(dynamics).hover_thrust(params)
 
 
 def _thrust(params: SimParams, dynamics: Dynamics, a: jax.Array) -> jax.Array:
@@ -60,6 +60,9 @@ def action_to_command(
     if control == Control.attitude:
         angles = a[..., :3] * jnp.array([scale.max_tilt, scale.max_tilt, scale.max_yaw])
         return jnp.concatenate([angles, _thrust(p, dynamics, a[..., 3:4])], axis=-1)
+    if control == Control.body_rate:
+        rates = a[..., :3] * jnp.array(scale.max_rate)
+        return jnp.concatenate([rates, _thrust(p, dynamics, a[..., 3:4])], axis=-1)
     if control == Control.state:
         target = data.states.pos + scale.max_offset * a[..., :3]
         zeros = jnp.zeros_like(target)

@@ -18,7 +18,7 @@ from crazyflow_envs.actions import ACTION_SIZE, ActionScale
 from crazyflow_envs.tasks.task import Task, base_obs_space
 from sim import Control, Dynamics, Sim
 from sim import randomize as sim_randomize
-from sim.config import parse_enum
+from sim.models import check_dynamics, dynamics_model
 from sim.packed_step import PackedSpec
 
 _RANDOMIZERS = {
@@ -104,8 +104,8 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
 
         max_steps = int(round(max_episode_time * self.freq))
         task = dataclasses.replace(task, env_freq=self.freq, max_episode_steps=max_steps)
-        dynamics = parse_enum(Dynamics, dynamics, "dynamics")
-        attitude_freq = sim_freq if dynamics == Dynamics.first_principles else self.freq
+        dynamics = check_dynamics(dynamics)
+        attitude_freq = sim_freq if dynamics_model(dynamics).rotor_level else self.freq
         self.sim = Sim(
             n_worlds=self.num_envs, n_drones=1, drone=drone, dynamics=dynamics, control=control,
             integrator=integrator, freq=sim_freq, state_freq=min(self.freq, 100) if control == "state" else 100,
@@ -149,7 +149,7 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
         for name, bounds in randomize_params.items():
             if name not in _RANDOMIZERS:
                 raise ValueError(f"randomize_params: unknown key {name!r}; expected one of {sorted(_RANDOMIZERS)}")
-            if name == "motor_coef" and self.sim.dynamics != Dynamics.first_principles:
+            if name == "motor_coef" and dynamics_model(self.sim.dynamics).params != Dynamics.first_principles:
                 raise ValueError("randomize_params['motor_coef'] needs dynamics='first_principles'")
             low, high = bounds
             self.sim.reset_pipeline[f"randomize_{name}"] = _RANDOMIZERS[name](low, high)

@@ -24,6 +24,7 @@ class Control(str, Enum):
 
     state = "state"
     attitude = "attitude"
+    body_rate = "body_rate"
     force_torque = "force_torque"
     rotor_vel = "rotor_vel"
 
@@ -36,8 +37,9 @@ class Integrator(str, Enum):
     rk4 = "rk4"
 
 
-#: Control modes that bypass the Mellinger attitude stage and need rotor-level dynamics.
-ROTOR_LEVEL_CONTROLS = (Control.force_torque, Control.rotor_vel)
+#: Control modes that need rotor-level dynamics: they bypass the Mellinger attitude stage, or feed
+#: its body-rate terms, which the fitted so_rpy* models do not have.
+ROTOR_LEVEL_CONTROLS = (Control.body_rate, Control.force_torque, Control.rotor_vel)
 #: Above this rate float32 time steps lose too much precision (the peer draws the same line).
 MAX_FLOAT32_FREQ = 10_000
 

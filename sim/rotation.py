@@ -91,13 +91,17 @@ def matmul_t(a: jax.Array, b: jax.Array) -> jax.Array:
     return jnp.stack(rows, axis=-2)
 
 
+def heading(x: jax.Array, y: jax.Array, z: jax.Array, w: jax.Array) -> jax.Array:
+    """Yaw [rad] (extrinsic "xyz") of a quaternion given as its components, of any matching shapes."""
+    return fastmath.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
 def quat_to_euler(q: jax.Array) -> jax.Array:
     """Euler angles (roll, pitch, yaw) [rad] of scipy's extrinsic "xyz" sequence, (..., 4) -> (..., 3)."""
     x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     roll = fastmath.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
     pitch = fastmath.asin(jnp.clip(2 * (w * y - x * z), -1.0, 1.0))
-    yaw = fastmath.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return jnp.stack([roll, pitch, yaw], axis=-1)
+    return jnp.stack([roll, pitch, heading(x, y, z, w)], axis=-1)
 
 
 def euler_to_matrix(rpy: jax.Array) -> jax.Array:

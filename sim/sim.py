@@ -12,7 +12,6 @@ import numpy as np
 from sim import packed_step
 from sim.config import (
     MAX_FLOAT32_FREQ,
-    ROTOR_LEVEL_CONTROLS,
     ConfigError,
     Control,
     Dynamics,
@@ -22,6 +21,7 @@ from sim.config import (
     controller_period,
     parse_enum,
 )
+from sim.models import check_dynamics, dynamics_model, used_stages
 from sim.params import check_drone, make_params
 from sim.sharding import place, select_devices
 from sim.stages import (
@@ -67,6 +67,7 @@ class Sim:
         state_freq: rate of the position controller [Hz].
         attitude_freq: rate of the attitude controller [Hz].
         force_torque_freq: rate of the mixer [Hz].
+        body_rate_freq: rate of the body-rate controller [Hz] (`Control.body_rate`).
         device: "cpu" or "gpu".
         rng_key: seed (int) or JAX key of the sim's one random stream.
         devices: an int n or a list of `jax.Device` to shard the world axis over n devices of the
@@ -92,6 +93,7 @@ class Sim:
         state_freq: int = 100,
         attitude_freq: int = 500,
         force_torque_freq: int = 500,
+        body_rate_freq: int = 500,
         device: str = "cpu",
         rng_key: int | jax.Array = 0,
         devices: int | list[jax.Device] | None = None,
@@ -100,12 +102,13 @@ class Sim:
         self._n_worlds = check_count(n_worlds, "n_worlds")
         self._n_drones = check_count(n_drones, "n_drones")
         self.drone = check_drone(drone)
-        self.dynamics = parse_enum(Dynamics, dynamics, "dynamics")
+        self.dynamics = check_dynamics(dynamics)
         self.control = parse_enum(Control, control, "control")
         self.integrator = parse_enum(Integrator, integrator, "integrator")
-        if self.control in ROTOR_LEVEL_CONTROLS and self.dynamics != Dynamics.first_principles:
+        if self.control not in dynamics_model(self.dynamics).controls():
             raise ConfigError(
-                f"control={self.control.value!r} needs dynamics='first_principles', got {self.dynamics.value!r}"
+                f"control={self.control.value!r} needs dynamics='first_principles' or another rotor-level model, "
+                f"got {getattr(self.dynamics, 'value', self.dynamics)!r}"
             )
         self._freq = check_freq(freq, "freq")
         if self._freq > MAX_FLOAT32_FREQ and jnp.zeros(()).dtype != jnp.float64:
@@ -113,7 +116,8 @@ class Sim:
         self.state_freq = check_freq(state_freq, "state_freq")
         self.attitude_freq = check_freq(attitude_freq, "attitude_freq")
         self.force_torque_freq = check_freq(force_torque_freq, "force_torque_freq")
-        for name in ("state_freq", "attitude_freq", "force_torque_freq"):
+        self.body_rate_freq = check_freq(body_rate_freq, "body_rate_freq")
+        for name in ("state_freq", "attitude_freq", "force_torque_freq", "body_rate_freq"):
             controller_period(self._freq, getattr(self, name), name)
         try:
             self.devices = select_devices(devices, device, self._n_worlds, self._n_drones)
@@ -140,8 +144,8 @@ class Sim:
         return SimData(
             states=make_state(w, d, dtype),
             states_deriv=make_state_deriv(w, d, dtype),
-            controls=make_controls(self.control, self.dynamics, w, d, dtype),
-            params=make_params(self.drone, self.dynamics, w, d),
+            controls=make_controls(used_stages(self.control, self.dynamics), w, d, dtype),
+            params=make_params(self.drone, dynamics_model(self.dynamics).params, w, d),
             core=make_core(self._freq, w, d, rng_key),
         )
 
@@ -160,7 +164,7 @@ class Sim:
     def _default_step_pipeline(self) -> dict[str, StageFn]:
         stages = make_control_stages(
             self.control, self.dynamics, self.drone, self._freq, self.state_freq, self.attitude_freq,
-            self.force_torque_freq,
+            self.force_torque_freq, self.body_rate_freq,
         )  # fmt: skip
         stages["integrate"] = make_integrate_stage(self.dynamics, self.integrator, self._freq)
         stages["clip_floor"] = clip_floor
@@ -214,6 +218,7 @@ class Sim:
         """Rate [Hz] at which the command of the active control mode is consumed."""
         return {
             Control.state: self.state_freq,
+            Control.body_rate: self.body_rate_freq,
             Control.attitude: self.attitude_freq,
             Control.force_torque: self.force_torque_freq,
             Control.rotor_vel: self._freq,
@@ -332,6 +337,14 @@ class Sim:
         [x, y, z m, vx, vy, vz m/s, ax, ay, az m/s^2, yaw rad, roll_rate, pitch_rate, yaw_rate rad/s].
         """
         self._stage(Control.state, cmd)
+
+    def body_rate_control(self, cmd: jax.Array | np.ndarray) -> None:
+        """Stage a body-rate command (n_worlds, n_drones, 4): [wx, wy, wz rad/s body, collective thrust N].
+
+        The Mellinger attitude loop tracks the rates, levelling the drone at its current yaw
+        (`sim.control.mellinger.body_rate2attitude`); first-principles dynamics only.
+        """
+        self._stage(Control.body_rate, cmd)
 
     def attitude_control(self, cmd: jax.Array | np.ndarray) -> None:
         """Stage an attitude command (n_worlds, n_drones, 4): [roll, pitch, yaw rad, collective thrust N]."""

@@ -10,73 +10,32 @@ and Mellinger controller here follow `sim/dynamics.py`, `sim/integration.py` and
 the same results in float32 and float64.
 
 A tuple `Vec` stands for an array whose last axis is split; a tuple of tuples `Mat` for a split
-`(..., 3, 3)` matrix, `m[i][j]` being entry (i, j).
+`(..., 3, 3)` matrix, `m[i][j]` being entry (i, j) (`sim.lanes`, whose vector algebra this module
+uses). The body-rate stage is written once, on lanes, in `sim/control/mellinger.py`, and user models
+registered in `sim.models` are written once too. The rotations, dynamics, integrators and the
+other controller stages still have a hand-written array form beside the lane form here: XLA's CPU
+compiler runs whole models in lane form 3-100x slower (BENCHMARKS.md, "Models written once").
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
 
 from sim import fastmath
+from sim import lanes as ln
 from sim.config import Dynamics, Integrator
+from sim.control import mellinger
 from sim.control.mellinger import MellingerParams
 from sim.fastmath import half_angle_terms
-from sim.params import mixing_matrix
+from sim.lanes import Mat, Vec
+from sim.rotation import heading
 from sim.stages import ArrayKit, StageFn, twin
 from sim.state import SimState, SimStateDeriv
 
-Vec = tuple[jax.Array, ...]
-Mat = tuple[Vec, ...]
-
 RPM_TO_RAD_S = 2.0 * jnp.pi / 60.0
-_MIX = mixing_matrix()
-
-
-# Small vector algebra on tuples -------------------------------------------------------------------
-
-
-def _cross(a: Vec, b: Vec) -> Vec:
-    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
-
-
-def _matvec(m: Mat, v: Vec) -> Vec:
-    return tuple(sum(m[i][j] * v[j] for j in range(len(v))) for i in range(len(m)))
-
-
-def _matvec_t(m: Mat, v: Vec) -> Vec:
-    return tuple(sum(m[i][j] * v[i] for i in range(len(m))) for j in range(len(m[0])))
-
-
-def _sum(v: Sequence[jax.Array]) -> jax.Array:
-    out = v[0]
-    for x in v[1:]:
-        out = out + x
-    return out
-
-
-def _norm(v: Vec) -> jax.Array:
-    return jnp.sqrt(_sum([x * x for x in v]))
-
-
-def _unit(v: Vec) -> Vec:
-    n = _norm(v)
-    return tuple(x / n for x in v)
-
-
-def _mix(row: int, per_motor: Vec) -> jax.Array:
-    m = [float(x) for x in _MIX[row]]
-    return m[0] * per_motor[0] + m[1] * per_motor[1] + m[2] * per_motor[2] + m[3] * per_motor[3]
-
-
-def _mix_rows(per_axis: Vec) -> Vec:
-    return tuple(sum(float(_MIX[k, i]) * per_axis[k] for k in range(3)) for i in range(4))
-
-
-def _mix_sum(row: int, per_motor: Vec) -> jax.Array:
-    return sum(float(_MIX[row, i]) * per_motor[i] for i in range(4))
 
 
 # Rotations (sim/rotation.py) ----------------------------------------------------------------------
@@ -106,13 +65,13 @@ def _quat_multiply(q: Vec, p: Vec) -> Vec:
 
 
 def _quat_from_small_rotvec(v: Vec) -> Vec:
-    half_sinc, w = half_angle_terms(_sum([x * x for x in v]))
+    half_sinc, w = half_angle_terms(ln.vsum([x * x for x in v]))
     return (v[0] * half_sinc, v[1] * half_sinc, v[2] * half_sinc, w)
 
 
 def _rotate_body(q: Vec, rotvec: Vec) -> Vec:
     out = _quat_multiply(q, _quat_from_small_rotvec(rotvec))
-    n = _norm(out)
+    n = ln.norm(out)
     return tuple(x / n for x in out)
 
 
@@ -120,8 +79,7 @@ def _quat_to_euler(q: Vec) -> Vec:
     x, y, z, w = q
     roll = fastmath.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
     pitch = fastmath.asin(jnp.clip(2 * (w * y - x * z), -1.0, 1.0))
-    yaw = fastmath.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return roll, pitch, yaw
+    return roll, pitch, heading(x, y, z, w)
 
 
 def _euler_to_matrix(rpy: Vec) -> Mat:
@@ -164,12 +122,14 @@ def _ang_acc(sincos: Vec, rpy_dot: Vec, rpy_ddot: Vec) -> Vec:
 # Dynamics (sim/dynamics.py) -----------------------------------------------------------------------
 
 
-def _add(a: Vec, b: Vec) -> Vec:
-    return tuple(x + y for x, y in zip(a, b, strict=True))
-
-
 def _body_drag(rot: Mat, drag: Mat, vel: Vec) -> Vec:
-    return _matvec(rot, _matvec(drag, _matvec_t(rot, vel)))
+    return ln.matvec(rot, ln.matvec(drag, ln.matvec_t(rot, vel)))
+
+
+def rotor_thrusts(p: object, rpm: Vec) -> Vec:
+    """Thrust of each rotor, k0 + k1 w + k2 w^2 [N], at rotor speeds `rpm` [RPM]."""
+    tc = p.thrust_coef
+    return tuple(tc[0] + tc[1] * r + tc[2] * r * r for r in rpm)
 
 
 def first_principles(s: SimState, cmd: Vec, p: object) -> SimStateDeriv:
@@ -180,23 +140,23 @@ def first_principles(s: SimState, cmd: Vec, p: object) -> SimStateDeriv:
         jnp.where(c > r, rise[0] * (c - r) + rise[1] * (c * c - r * r), fall[0] * (c - r) + fall[1] * (c * c - r * r))
         for c, r in zip(cmd, rpm, strict=True)
     )
-    tc, qc = p.thrust_coef, p.torque_coef
-    thrusts = tuple(tc[0] + tc[1] * r + tc[2] * r * r for r in rpm)
+    qc = p.torque_coef
+    thrusts = rotor_thrusts(p, rpm)
     drags = tuple(qc[0] + qc[1] * r + qc[2] * r * r for r in rpm)
     rot = quat_to_matrix(s.quat)
-    total = _sum(thrusts)
+    total = ln.vsum(thrusts)
     drag = _body_drag(rot, p.drag_matrix, s.vel)
     force = tuple(rot[i][2] * total + drag[i] + s.force[i] for i in range(3))
     mass = p.mass[0]
     acc = tuple(p.gravity[i] + force[i] / mass for i in range(3))
 
     arm, w = p.arm_length[0], s.ang_vel
-    h = p.prop_inertia[0] * _mix(2, tuple(r * RPM_TO_RAD_S for r in rpm))
-    h_dot = p.prop_inertia[0] * _mix(2, tuple(a * RPM_TO_RAD_S for a in rotor_acc))
-    torque = (arm * _mix(0, thrusts) + w[1] * h, arm * _mix(1, thrusts) - w[0] * h, _mix(2, drags) + h_dot)
-    ext, gyro = _matvec_t(rot, s.torque), _cross(w, _matvec(p.J, w))
+    h = p.prop_inertia[0] * ln.mix(2, tuple(r * RPM_TO_RAD_S for r in rpm))
+    h_dot = p.prop_inertia[0] * ln.mix(2, tuple(a * RPM_TO_RAD_S for a in rotor_acc))
+    torque = (arm * ln.mix(0, thrusts) + w[1] * h, arm * ln.mix(1, thrusts) - w[0] * h, ln.mix(2, drags) + h_dot)
+    ext, gyro = ln.matvec_t(rot, s.torque), ln.cross(w, ln.matvec(p.J, w))
     torque = tuple(torque[i] + ext[i] - gyro[i] for i in range(3))
-    ang_acc = _matvec(p.J_inv, torque)
+    ang_acc = ln.matvec(p.J_inv, torque)
     return SimStateDeriv(vel=s.vel, ang_vel=w, acc=acc, ang_acc=ang_acc, rotor_acc=rotor_acc)
 
 
@@ -207,7 +167,7 @@ def _so_rpy_common(s: SimState, cmd: Vec, p: object, thrust: jax.Array) -> tuple
     rpy_ddot = tuple(
         p.rpy_coef[i] * rpy[i] + p.rpy_rate_coef[i] * rpy_dot[i] + p.rpy_cmd_coef[i] * cmd[i] for i in range(3)
     )
-    ang_acc = _add(_ang_acc(sincos, rpy_dot, rpy_ddot), _matvec(p.J_inv, _matvec_t(rot, s.torque)))
+    ang_acc = ln.add(_ang_acc(sincos, rpy_dot, rpy_ddot), ln.matvec(p.J_inv, ln.matvec_t(rot, s.torque)))
     collective = p.thrust_offset[0] + p.thrust_gain[0] * thrust
     force = tuple(rot[i][2] * collective + s.force[i] for i in range(3))
     return rot, force, ang_acc
@@ -236,7 +196,7 @@ def so_rpy_rotor_drag(s: SimState, cmd: Vec, p: object) -> SimStateDeriv:
     """Per-component `sim.dynamics.so_rpy_rotor_drag`."""
     thrust = s.rotor_vel[0]
     rot, force, ang_acc = _so_rpy_common(s, cmd, p, thrust)
-    force = _add(force, _body_drag(rot, p.drag_matrix, s.vel))
+    force = ln.add(force, _body_drag(rot, p.drag_matrix, s.vel))
     thrust_dot = p.thrust_lag_coef[0] * (cmd[3] - thrust)
     return SimStateDeriv(s.vel, s.ang_vel, _acc(p, force), ang_acc, (thrust_dot,) * len(s.rotor_vel))
 
@@ -252,22 +212,14 @@ DYNAMICS = {
 # Integrators (sim/integration.py) -----------------------------------------------------------------
 
 
-def _axpy(x: Vec, dt: float | jax.Array, d: Vec) -> Vec:
-    return tuple(a + dt * b for a, b in zip(x, d, strict=True))
-
-
-def _scale(dt: float | jax.Array, v: Vec) -> Vec:
-    return tuple(dt * x for x in v)
-
-
 def apply_deriv(s: SimState, d: SimStateDeriv, dt: float | jax.Array) -> SimState:
     """Per-component `sim.integration.apply_deriv`: U(s, d, dt)."""
     return s.replace(
-        pos=_axpy(s.pos, dt, d.vel),
-        quat=_rotate_body(s.quat, _scale(dt, d.ang_vel)),
-        vel=_axpy(s.vel, dt, d.acc),
-        ang_vel=_axpy(s.ang_vel, dt, d.ang_acc),
-        rotor_vel=_axpy(s.rotor_vel, dt, d.rotor_acc),
+        pos=ln.axpy(s.pos, dt, d.vel),
+        quat=_rotate_body(s.quat, ln.scale(dt, d.ang_vel)),
+        vel=ln.axpy(s.vel, dt, d.acc),
+        ang_vel=ln.axpy(s.ang_vel, dt, d.ang_acc),
+        rotor_vel=ln.axpy(s.rotor_vel, dt, d.rotor_acc),
     )
 
 
@@ -279,20 +231,20 @@ def integrate_euler(s: SimState, deriv_fn: Callable, dt: float) -> SimState:
 def integrate_symplectic_euler(s: SimState, deriv_fn: Callable, dt: float) -> SimState:
     """Per-component `sim.integration.integrate_symplectic_euler`."""
     d = deriv_fn(s)
-    vel = _axpy(s.vel, dt, d.acc)
-    ang_vel = _axpy(s.ang_vel, dt, d.ang_acc)
+    vel = ln.axpy(s.vel, dt, d.acc)
+    ang_vel = ln.axpy(s.ang_vel, dt, d.ang_acc)
     return s.replace(
-        pos=_axpy(s.pos, dt, vel),
-        quat=_rotate_body(s.quat, _scale(dt, ang_vel)),
+        pos=ln.axpy(s.pos, dt, vel),
+        quat=_rotate_body(s.quat, ln.scale(dt, ang_vel)),
         vel=vel,
         ang_vel=ang_vel,
-        rotor_vel=_axpy(s.rotor_vel, dt, d.rotor_acc),
+        rotor_vel=ln.axpy(s.rotor_vel, dt, d.rotor_acc),
     )
 
 
 def _dexpinv(rotvec: Vec, ang_vel: Vec) -> Vec:
-    c = _cross(rotvec, ang_vel)
-    cc = _cross(rotvec, c)
+    c = ln.cross(rotvec, ang_vel)
+    cc = ln.cross(rotvec, c)
     return tuple(ang_vel[i] + 0.5 * c[i] + cc[i] / 12.0 for i in range(3))
 
 
@@ -312,7 +264,7 @@ def integrate_rk4(s: SimState, deriv_fn: Callable, dt: float) -> SimState:
         first, last, third = ((i == j).astype(dtype) for j in (0, 3, 2))
         h = dt * (0.5 - 0.5 * first + 0.5 * last)
         k = deriv_fn(x)
-        k = k.replace(ang_vel=_dexpinv(_scale(h, prev.ang_vel), k.ang_vel))
+        k = k.replace(ang_vel=_dexpinv(ln.scale(h, prev.ang_vel), k.ang_vel))
         weight = (2.0 - first - last) / 6.0
         total = jax.tree.map(lambda acc, v: acc + weight * v, total, k)
         return apply_deriv(s, k, dt * (0.5 + 0.5 * third)), k, total
@@ -349,17 +301,17 @@ def state2attitude(
         for i in range(3)
     )
     yaw = cmd[9]
-    z_d = _unit(force)
+    z_d = ln.unit(force)
     sin_yaw, cos_yaw = fastmath.sincos(yaw)
     x_c = (cos_yaw, sin_yaw, jnp.zeros_like(yaw))
-    y_d = _unit(_cross(z_d, x_c))
-    x_d = _cross(y_d, z_d)
+    y_d = ln.unit(ln.cross(z_d, x_c))
+    x_d = ln.cross(y_d, z_d)
     # matrix_to_euler of the matrix with columns x_d, y_d, z_d
     roll = fastmath.atan2(y_d[2], z_d[2])
     pitch = fastmath.asin(jnp.clip(-x_d[2], -1.0, 1.0))
     yaw_out = fastmath.atan2(x_d[1], x_d[0])
     rot = quat_to_matrix(quat)
-    thrust = g.thrust_scale * _sum([force[i] * rot[i][2] for i in range(3)])
+    thrust = g.thrust_scale * ln.vsum([force[i] * rot[i][2] for i in range(3)])
     return (roll, pitch, yaw_out, thrust), pos_err_i
 
 
@@ -386,16 +338,16 @@ def attitude2force_torque(
     tau = tuple(jnp.where(thrust > 0, t, 0.0) for t in tau)
     base = thrust / 4 * g.pwm_max / g.thrust_max
     half = (0.5, 0.5, 1.0)
-    pwm = tuple(base + m for m in _mix_rows(tuple(tau[i] * half[i] for i in range(3))))
+    pwm = tuple(base + m for m in ln.mix_rows(tuple(tau[i] * half[i] for i in range(3))))
     all_zero = (pwm[0] == 0) & (pwm[1] == 0) & (pwm[2] == 0) & (pwm[3] == 0)
     pwm = tuple(jnp.where(all_zero, x, jnp.clip(x, g.pwm_min, g.pwm_max)) for x in pwm)
     motor_force = tuple(x * g.thrust_max / g.pwm_max for x in pwm)
     arm, kappa = g.arm_length, g.yaw_torque_per_thrust
     ft = (
-        _sum(motor_force),
-        arm * _mix_sum(0, motor_force),
-        arm * _mix_sum(1, motor_force),
-        kappa * _mix_sum(2, motor_force),
+        ln.vsum(motor_force),
+        arm * ln.mix(0, motor_force),
+        arm * ln.mix(1, motor_force),
+        kappa * ln.mix(2, motor_force),
     )
     return ft, r_int
 
@@ -404,7 +356,7 @@ def force_torque2rotor_vel(ft: Vec, *, params: MellingerParams) -> Vec:
     """Per-component `sim.control.mellinger.force_torque2rotor_vel`: thrust and torques -> rotor speeds [RPM]."""
     g, thrust = params, ft[0]
     scaled = (ft[1] / g.arm_length, ft[2] / g.arm_length, ft[3] / g.yaw_torque_per_thrust)
-    motor_force = tuple((thrust + m) / 4.0 for m in _mix_rows(scaled))
+    motor_force = tuple((thrust + m) / 4.0 for m in ln.mix_rows(scaled))
     motor_force = tuple(jnp.where(thrust == 0, 0.0, jnp.clip(f, g.thrust_min, g.thrust_max)) for f in motor_force)
     k0, k1, k2 = g.thrust_coef
     return tuple((-k1 + jnp.sqrt(jnp.maximum(k1 * k1 - 4 * k2 * (k0 - f), 0.0))) / (2 * k2) for f in motor_force)
@@ -444,9 +396,10 @@ SOA = ArrayKit(
     where=_where,
     clip=_clip,
     any_due=lambda due: jnp.max(due.astype(jnp.int32)) > 0,
-    dynamics=DYNAMICS,
+    dynamics=lambda model: model.lane_fn(),
     integrators=INTEGRATORS,
     state2attitude=state2attitude,
+    body_rate2attitude=mellinger.body_rate2attitude.lanes,
     attitude2force_torque=attitude2force_torque,
     force_torque2rotor_vel=force_torque2rotor_vel,
 )

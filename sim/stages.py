@@ -20,8 +20,8 @@ import jax.numpy as jnp
 
 from sim.config import Control, Dynamics, Integrator
 from sim.control import mellinger
-from sim.dynamics import DYNAMICS
 from sim.integration import INTEGRATORS
+from sim.models import DynamicsModel, dynamics_model
 from sim.params import floor_clip_z
 from sim.state import SimData
 
@@ -46,8 +46,10 @@ class ArrayKit:
         clip: `clip(v, lo, hi)` of a vector between per-drone scalars.
         any_due: whether any world of `due` is due (a traced boolean); None: controllers are not
             gated, they run at every sim step and select per world (`SHARDED`).
-        dynamics, integrators: the models and integrators of `sim.dynamics` / `sim.integration`.
-        state2attitude, attitude2force_torque, force_torque2rotor_vel: the Mellinger controller.
+        dynamics: `dynamics(model)`, the derivative of a `sim.models.DynamicsModel` in this layout.
+        integrators: the integrators of `sim.integration`.
+        state2attitude, body_rate2attitude, attitude2force_torque, force_torque2rotor_vel: the
+            Mellinger controller's stages.
     """
 
     take: Callable[[Any, int, int], Any]
@@ -58,9 +60,10 @@ class ArrayKit:
     where: Callable[[jax.Array, Any, Any], Any]
     clip: Callable[[Any, Any, Any], Any]
     any_due: Callable[[jax.Array], jax.Array] | None
-    dynamics: Mapping[Dynamics, Callable]
+    dynamics: Callable[[DynamicsModel], Callable]
     integrators: Mapping[Integrator, Callable]
     state2attitude: Callable
+    body_rate2attitude: Callable
     attitude2force_torque: Callable
     force_torque2rotor_vel: Callable
 
@@ -85,9 +88,10 @@ AOS = ArrayKit(
     where=jnp.where,
     clip=jnp.clip,
     any_due=jnp.any,
-    dynamics=DYNAMICS,
+    dynamics=lambda model: model.deriv,
     integrators=INTEGRATORS,
     state2attitude=mellinger.state2attitude,
+    body_rate2attitude=mellinger.body_rate2attitude,
     attitude2force_torque=mellinger.attitude2force_torque,
     force_torque2rotor_vel=mellinger.force_torque2rotor_vel,
 )
@@ -190,6 +194,29 @@ def make_state_stage(drone: str, freq: int, state_freq: int, kit: ArrayKit) -> S
 
 
 @stage_factory
+def make_body_rate_stage(freq: int, body_rate_freq: int, kit: ArrayKit) -> StageFn:
+    """Body-rate stage at `body_rate_freq` Hz: the attitude stage's setpoint and rate feed-forward."""
+    period = freq // body_rate_freq
+
+    def body_rate_stage(data: SimData) -> SimData:
+        ctrl, att = data.controls.body_rate, data.controls.attitude
+        due = _due(data.core.steps, ctrl.steps, period)
+
+        def tick(data: SimData) -> SimData:
+            cmd = kit.select(due, ctrl.staged_cmd, ctrl.cmd)
+            rpyt, rate = kit.body_rate2attitude(data.states.quat, cmd)
+            new_ctrl = ctrl.replace(cmd=cmd, steps=kit.select(due, data.core.steps, ctrl.steps))
+            new_att = att.replace(
+                staged_cmd=kit.select(due, rpyt, att.staged_cmd), ang_vel_des=kit.select(due, rate, att.ang_vel_des)
+            )
+            return data.replace(controls=data.controls.replace(body_rate=new_ctrl, attitude=new_att))
+
+        return _gated(kit, due, tick, data)
+
+    return body_rate_stage
+
+
+@stage_factory
 def make_attitude_stage(drone: str, freq: int, attitude_freq: int, kit: ArrayKit) -> StageFn:
     """Mellinger attitude stage at `attitude_freq` Hz, writing the mixer's staged command."""
     period = freq // attitude_freq
@@ -277,17 +304,15 @@ def make_rotor_vel_stage(kit: ArrayKit) -> StageFn:
     return rotor_vel_stage
 
 
-def dynamics_input(data: SimData, dynamics: Dynamics) -> Any:  # noqa: ANN401
+def dynamics_input(data: SimData, dynamics: Dynamics | str) -> Any:  # noqa: ANN401
     """The committed command the dynamics model consumes: rotor speeds or [roll, pitch, yaw, thrust]."""
-    if dynamics == Dynamics.first_principles:
-        return data.controls.rotor_vel.cmd
-    return data.controls.attitude.cmd
+    return getattr(data.controls, dynamics_model(dynamics).command.value).cmd
 
 
 @stage_factory
-def make_integrate_stage(dynamics: Dynamics, integrator: Integrator, freq: int, kit: ArrayKit) -> StageFn:
+def make_integrate_stage(dynamics: Dynamics | str, integrator: Integrator, freq: int, kit: ArrayKit) -> StageFn:
     """Advance the state by 1/freq s with `integrator`, commands held constant."""
-    dyn, integrate, dt = kit.dynamics[dynamics], kit.integrators[integrator], 1.0 / freq
+    dyn, integrate, dt = kit.dynamics(dynamics_model(dynamics)), kit.integrators[integrator], 1.0 / freq
 
     def integrate_stage(data: SimData) -> SimData:
         cmd, params = dynamics_input(data, dynamics), data.params
@@ -297,9 +322,9 @@ def make_integrate_stage(dynamics: Dynamics, integrator: Integrator, freq: int, 
 
 
 @stage_factory
-def make_refresh_deriv(dynamics: Dynamics, kit: ArrayKit) -> StageFn:
+def make_refresh_deriv(dynamics: Dynamics | str, kit: ArrayKit) -> StageFn:
     """Stage run once after the step's loop: the state derivative at the new state and held commands."""
-    dyn = kit.dynamics[dynamics]
+    dyn = kit.dynamics(dynamics_model(dynamics))
 
     def refresh_deriv(data: SimData) -> SimData:
         return data.replace(states_deriv=dyn(data.states, dynamics_input(data, dynamics), data.params))
@@ -338,21 +363,24 @@ increment_steps = make_increment_steps_stage()
 
 def make_control_stages(
     control: Control,
-    dynamics: Dynamics,
+    dynamics: Dynamics | str,
     drone: str,
     freq: int,
     state_freq: int,
     attitude_freq: int,
     force_torque_freq: int,
+    body_rate_freq: int = 500,
 ) -> dict[str, StageFn]:
     """Controller stages of a configuration, in execution order."""
     stages: dict[str, StageFn] = {}
     if control == Control.state:
         stages["state_control"] = make_state_stage(drone, freq, state_freq)
-    if dynamics != Dynamics.first_principles:
+    if control == Control.body_rate:
+        stages["body_rate_control"] = make_body_rate_stage(freq, body_rate_freq)
+    if not dynamics_model(dynamics).rotor_level:
         stages["attitude_control"] = make_attitude_commit_stage(freq, attitude_freq)
         return stages
-    if control in (Control.state, Control.attitude):
+    if control in (Control.state, Control.body_rate, Control.attitude):
         stages["attitude_control"] = make_attitude_stage(drone, freq, attitude_freq)
     if control != Control.rotor_vel:
         stages["force_torque_control"] = make_force_torque_stage(drone, freq, force_torque_freq)

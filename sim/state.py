@@ -6,12 +6,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sim.config import Control, Dynamics
+from sim.config import Control
 from sim.params import SimParams
 from sim.structs import pytree_dataclass, static_field
 
 #: Length of each control mode's command vector.
-CMD_SIZE = {Control.state: 13, Control.attitude: 4, Control.force_torque: 4, Control.rotor_vel: 4}
+CMD_SIZE = {Control.state: 13, Control.body_rate: 4, Control.attitude: 4, Control.force_torque: 4, Control.rotor_vel: 4}
 
 
 @pytree_dataclass
@@ -63,6 +63,15 @@ class AttitudeControl:
 
 
 @pytree_dataclass
+class BodyRateControl:
+    """Memory of the body-rate stage (Mellinger attitude loop driven by a rate setpoint)."""
+
+    staged_cmd: jax.Array  # (W, D, 4) [wx, wy, wz rad/s body, collective thrust N]
+    cmd: jax.Array  # (W, D, 4) committed at the last tick
+    steps: jax.Array  # (W, 1) int32 sim step of the last tick, -1 after reset
+
+
+@pytree_dataclass
 class ForceTorqueControl:
     """Mixer stage: [collective thrust N, body torques N m] -> rotor speeds."""
 
@@ -84,6 +93,7 @@ class SimControls:
     """Controller memories of the stages the configuration uses; unused stages are None."""
 
     state: StateControl | None = None
+    body_rate: BodyRateControl | None = None
     attitude: AttitudeControl | None = None
     force_torque: ForceTorqueControl | None = None
     rotor_vel: RotorVelControl | None = None
@@ -149,17 +159,8 @@ def make_state_deriv(n_worlds: int, n_drones: int, dtype: jnp.dtype) -> SimState
     return SimStateDeriv(zeros3, zeros3, zeros3, zeros3, jnp.zeros((n_worlds, n_drones, 4), dtype))
 
 
-def used_stages(control: Control, dynamics: Dynamics) -> tuple[Control, ...]:
-    """Controller stages a configuration runs, from the user's command down to the dynamics input."""
-    if dynamics != Dynamics.first_principles:
-        return (Control.state, Control.attitude) if control == Control.state else (Control.attitude,)
-    chain = (Control.state, Control.attitude, Control.force_torque, Control.rotor_vel)
-    return chain[chain.index(control) :]
-
-
-def make_controls(control: Control, dynamics: Dynamics, n_worlds: int, n_drones: int, dtype: jnp.dtype) -> SimControls:
-    """Controller memories for the stages `control` and `dynamics` use, all cleared."""
-    stages = used_stages(control, dynamics)
+def make_controls(stages: tuple[Control, ...], n_worlds: int, n_drones: int, dtype: jnp.dtype) -> SimControls:
+    """Controller memories for the controller `stages` (`sim.models.used_stages`), all cleared."""
 
     def z(k: int) -> jax.Array:
         return jnp.zeros((n_worlds, n_drones, k), dtype)
@@ -168,6 +169,8 @@ def make_controls(control: Control, dynamics: Dynamics, n_worlds: int, n_drones:
     out = {}
     if Control.state in stages:
         out["state"] = StateControl(staged_cmd=z(13), cmd=z(13), steps=never, pos_err_i=z(3))
+    if Control.body_rate in stages:
+        out["body_rate"] = BodyRateControl(staged_cmd=z(4), cmd=z(4), steps=never)
     if Control.attitude in stages:
         out["attitude"] = AttitudeControl(
             staged_cmd=z(4), cmd=z(4), steps=never, ang_vel_des=z(3), r_int_error=z(3),

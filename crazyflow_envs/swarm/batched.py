@@ -16,6 +16,7 @@ from crazyflow_envs.swarm import core
 from crazyflow_envs.swarm.formation import shape_id
 from crazyflow_envs.swarm.observe import obs_space
 from sim import Control, Dynamics, Sim
+from sim.models import dynamics_model
 from sim.params import drone_geometry, drone_table
 
 #: Keys `reset(options=...)` understands.
@@ -113,7 +114,7 @@ class BatchedSwarmEnv:
         radius = float(geom["collision_sphere_radius"])
         if _positive(near_miss_dist, "near_miss_dist") <= 2 * radius:
             raise ValueError(f"near_miss_dist must exceed the contact distance {2 * radius} m, got {near_miss_dist}")
-        attitude_freq = sim_freq if Dynamics(dynamics) == Dynamics.first_principles else self.freq
+        attitude_freq = sim_freq if dynamics_model(dynamics).rotor_level else self.freq
         self.sim = Sim(
             n_worlds=self.num_worlds, n_drones=self.n_drones, drone=drone, dynamics=dynamics, control=control,
             integrator=integrator, freq=sim_freq, state_freq=min(self.freq, 100) if control == "state" else 100,

@@ -37,6 +37,7 @@ CONFIGS = [
     ("first_principles", "state", "rk4", {}),
     ("first_principles", "force_torque", "symplectic_euler", {"force_torque_freq": 250}),
     ("first_principles", "rotor_vel", "euler", {}),
+    ("first_principles", "body_rate", "rk4", {"body_rate_freq": 250}),
     ("first_principles", "state", "euler", {"attitude_freq": 250, "state_freq": 50}),
     ("so_rpy", "attitude", "rk4", {}),
     ("so_rpy_rotor", "state", "symplectic_euler", {}),
@@ -204,7 +205,7 @@ def test_fused_step_under_vmap(kernel):
 
 @pytest.mark.parametrize("dynamics,control,integrator", [
     ("first_principles", "attitude", "euler"), ("so_rpy", "state", "symplectic_euler"),
-    ("so_rpy_rotor_drag", "attitude", "rk4"),
+    ("so_rpy_rotor_drag", "attitude", "rk4"), ("first_principles", "body_rate", "euler"),
 ])  # fmt: skip
 def test_fused_kernel_lowers_to_triton_for_cuda(dynamics, control, integrator):
     """Every op of the lane stages has a Pallas Triton lowering (checked without a GPU)."""

@@ -14,7 +14,7 @@ from sim import ConfigError, Sim
 from sim.disturbance import make_disturbance_stage
 from sim.randomize import randomize_inertia, randomize_initial_state, randomize_mass, randomize_motor_coef
 
-CONTROLS = ("state", "attitude", "force_torque", "rotor_vel")
+CONTROLS = ("state", "body_rate", "attitude", "force_torque", "rotor_vel")
 INTEGRATORS = ("euler", "symplectic_euler", "rk4")
 TRANSFORM_RTOL = 1e-5
 
@@ -30,6 +30,10 @@ def hover_cmd(sim: Sim) -> np.ndarray:
         return cmd
     if sim.control == "attitude":
         return np.concatenate([0.05 * k, -0.03 * k, 0.1 * k, np.full((w, d, 1), 1.2 * mass * 9.81)], -1).astype(
+            np.float32
+        )
+    if sim.control == "body_rate":
+        return np.concatenate([0.2 * k, -0.1 * k, 0.3 * k, np.full((w, d, 1), 1.2 * mass * 9.81)], -1).astype(
             np.float32
         )
     if sim.control == "force_torque":
@@ -193,7 +197,7 @@ def test_every_configuration_steps_finitely(dynamics, control, integrator):
 
 
 @pytest.mark.parametrize("dynamics", DYNAMICS[1:])
-@pytest.mark.parametrize("control", ["force_torque", "rotor_vel"])
+@pytest.mark.parametrize("control", ["body_rate", "force_torque", "rotor_vel"])
 def test_rotor_level_control_needs_first_principles(dynamics, control):
     with pytest.raises(ConfigError, match="first_principles"):
         Sim(dynamics=dynamics, control=control)

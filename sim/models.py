@@ -1,0 +1,135 @@
+"""The registry of dynamics models: what the simulator needs to know about each one.
+
+A model is described once, by a `DynamicsModel`: its derivative in array form (the XLA step) and
+per component (the fused GPU kernel), the command it consumes, the parameter table it reads and its
+hover thrust. A model written on lanes with `sim.lanes.on_arrays` gives both forms from one
+function; the built-in models keep a hand-written array form beside their per-component form in
+`sim/soa.py`, because XLA's CPU compiler runs the lane form 3-100x slower (BENCHMARKS.md, "Models
+written once"). Everything that depends on
+the model (which controller stages run, which command the integrator reads, which control modes
+are allowed, the hover point the env actions centre on) asks this descriptor instead of branching
+on a model's name. A user's model registered with `register_dynamics` runs through `Sim`, on the
+XLA step and in the fused kernel, with no other edit (`examples/dynamics/ground_effect.py`):
+
+    register_dynamics(DynamicsModel("ground_effect", ground_effect, Control.rotor_vel, "first_principles"))
+    sim = Sim(dynamics="ground_effect", control="attitude")
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+
+from sim import dynamics as dyn
+from sim.config import ROTOR_LEVEL_CONTROLS, ConfigError, Control, Dynamics
+from sim.params import SimParams
+
+
+def weight(params: SimParams) -> jax.Array:
+    """Weight m |g| per world and drone, (..., 1) [N]."""
+    return params.mass * jnp.linalg.norm(params.gravity, axis=-1, keepdims=True)
+
+
+def _fitted_hover_thrust(params: SimParams) -> jax.Array:
+    """The fitted models' thrust command whose modelled thrust offset + gain * cmd is the weight."""
+    return (weight(params) - params.thrust_offset) / params.thrust_gain
+
+
+@dataclasses.dataclass(frozen=True)
+class DynamicsModel:
+    """A dynamics model as the simulator sees it.
+
+    Attributes:
+        name: the name `Sim(dynamics=...)` takes.
+        deriv: `(state, command, params) -> SimStateDeriv` in array form; write it on lanes and
+            wrap it with `sim.lanes.on_arrays`, which also gives its lane form as `deriv.lanes`.
+        command: the committed command it consumes: `Control.rotor_vel`, four rotor speeds [RPM]
+            (the whole Mellinger chain can drive it), or `Control.attitude`, [roll, pitch, yaw rad,
+            collective thrust N] (state and attitude control).
+        params: the model table of `drones.toml` its parameters come from (a built-in model's name).
+        hover_thrust: `params -> (..., 1)` collective thrust command that balances gravity [N].
+        lanes: its per-component form for the fused kernel; None: `deriv.lanes` (or, for a built-in
+            model, its function in `sim/soa.py`).
+    """
+
+    name: str
+    deriv: Callable
+    command: Control
+    params: str
+    hover_thrust: Callable[[SimParams], jax.Array] = weight
+    lanes: Callable | None = None
+
+    def __post_init__(self) -> None:
+        if self.lanes is None and not hasattr(self.deriv, "lanes") and self.name not in Dynamics.__members__:
+            raise ConfigError(f"dynamics model {self.name!r}: deriv must be wrapped with sim.lanes.on_arrays")
+        if self.command not in (Control.rotor_vel, Control.attitude):
+            raise ConfigError(f"dynamics model {self.name!r}: command must be Control.rotor_vel or Control.attitude")
+        Dynamics(self.params)  # a built-in parameter table
+
+    def lane_fn(self) -> Callable:
+        """The per-component form of the derivative (`sim.lanes`), which the fused kernel runs."""
+        if self.lanes is not None:
+            return self.lanes
+        if hasattr(self.deriv, "lanes"):
+            return self.deriv.lanes
+        from sim import soa  # the built-in models' per-component forms; sim.soa imports the stages
+
+        return soa.DYNAMICS[Dynamics(self.name)]
+
+    @property
+    def rotor_level(self) -> bool:
+        """Whether it takes rotor speeds, so that every control mode can drive it."""
+        return self.command == Control.rotor_vel
+
+    def controls(self) -> tuple[Control, ...]:
+        """The control modes that can drive it."""
+        return tuple(c for c in Control if self.rotor_level or c not in ROTOR_LEVEL_CONTROLS)
+
+
+_MODELS: dict[str, DynamicsModel] = {}
+
+
+def register_dynamics(model: DynamicsModel) -> DynamicsModel:
+    """Add `model` to the registry under `model.name`; refuses to replace a built-in model."""
+    if model.name in Dynamics.__members__:
+        raise ConfigError(f"dynamics={model.name!r} is a built-in model and cannot be replaced")
+    _MODELS[model.name] = model
+    return model
+
+
+def dynamics_model(name: object) -> DynamicsModel:
+    """The registered model called `name` (a `Dynamics` member or a string), or a ConfigError."""
+    key = name.value if isinstance(name, Dynamics) else name
+    if not isinstance(key, str) or key not in _MODELS:
+        raise ConfigError(f"dynamics={name!r} is not valid; expected one of: {', '.join(_MODELS)}")
+    return _MODELS[key]
+
+
+def check_dynamics(name: object) -> Dynamics | str:
+    """`name` as `Sim.dynamics` keeps it: a `Dynamics` member for a built-in model, else its name."""
+    model = dynamics_model(name)
+    return Dynamics(model.name) if model.name in Dynamics.__members__ else model.name
+
+
+def used_stages(control: Control, dynamics: Dynamics | str) -> tuple[Control, ...]:
+    """Controller stages a configuration runs, from the user's command down to the dynamics input."""
+    if not dynamics_model(dynamics).rotor_level:
+        return (Control.state, Control.attitude) if control == Control.state else (Control.attitude,)
+    if control == Control.body_rate:
+        return (Control.body_rate, Control.attitude, Control.force_torque, Control.rotor_vel)
+    chain = (Control.state, Control.attitude, Control.force_torque, Control.rotor_vel)
+    return chain[chain.index(control) :]
+
+
+for _model in (
+    DynamicsModel("first_principles", dyn.first_principles, Control.rotor_vel, "first_principles"),
+    DynamicsModel("so_rpy", dyn.so_rpy, Control.attitude, "so_rpy", _fitted_hover_thrust),
+    DynamicsModel("so_rpy_rotor", dyn.so_rpy_rotor, Control.attitude, "so_rpy_rotor", _fitted_hover_thrust),
+    DynamicsModel(
+        "so_rpy_rotor_drag", dyn.so_rpy_rotor_drag, Control.attitude, "so_rpy_rotor_drag", _fitted_hover_thrust
+    ),
+):
+    _MODELS[_model.name] = _model

@@ -183,7 +183,8 @@ def _contract(
     ]
     width = max(len(k) for k, _, _ in fields)
     for k, start, size in fields:
-        lines.append(f"  obs[{start}:{start + size}]".ljust(16) + f"{k.ljust(width)}  {OBS_DOCS.get(k, 'see the env card')}")
+        where = f"obs[{start}:{start + size}]"
+        lines.append(f"  {where.ljust(14)}{k.ljust(width)}  {OBS_DOCS.get(k, 'see the env card')}")
     lines += [
         "  World frame: z up, gravity along -z [m/s^2], positions relative to the arena origin used in training.",
         "  Inputs are clipped to the env's observation bounds, then normalised inside the policy:",
@@ -195,14 +196,52 @@ def _contract(
     offset, slope = action_mapping(env)
     names = COMMAND_DOCS.get(control, tuple(f"command[{j}]" for j in range(len(offset))))
     for j, name in enumerate(names):
-        terms = [f"{slope[j, i]:+.6g} * action[{i}]" for i in range(slope.shape[1]) if abs(slope[j, i]) > 0]
-        value = " ".join(([f"{offset[j]:.6g}"] if offset[j] or not terms else []) + terms).lstrip("+ ")
-        lines.append(f"  {name} = {value}")
+        terms = [(slope[j, i], f" * action[{i}]") for i in range(slope.shape[1]) if slope[j, i] != 0]
+        if offset[j] != 0 or not terms:
+            terms.insert(0, (offset[j], ""))
+        value = "".join(f"{' - ' if c < 0 else ' + '}{abs(c):.6g}{t}" for c, t in terms)
+        lines.append(f"  {name} = {value[3:] if value.startswith(' + ') else '-' + value[3:]}")
     lines += [
         f"  The sim consumes the `{control}` command at {env.sim.control_freq} Hz and steps at {env.sim.freq} Hz;",
         "  the firmware sends it as the matching setpoint (docs/deploy.md explains the units).",
     ]
     return tuple(lines)
+
+
+Normaliser = tuple[np.ndarray, np.ndarray, float, str]  # (mean, std = sqrt(var + eps), clip, description)
+
+
+def _describe(eps: float, clip: float, source: str) -> str:
+    return f"x = clip((x - mean) / sqrt(var + {eps:g}), -{clip:g}, {clip:g}) ({source})"
+
+
+def _jax_parts(ckpt: Path) -> tuple[list[Any], bool, tuple[str, ...], Normaliser | None]:
+    """(layers, clip_action, observation keys, normaliser) of a JAX-agent checkpoint."""
+    from agents.jax_policy import read_policy
+
+    spec, actor, stats, _ = read_policy(ckpt)
+    layers, clip_action = jax_actor(spec, actor)
+    norm = None
+    if spec.norm_obs:  # float32 throughout, as the agent computes it
+        std = np.sqrt(np.asarray(stats.var, np.float32) + np.float32(JAX_NORM_EPSILON))
+        clip = float(spec.clip_obs)
+        norm = np.asarray(stats.mean, np.float32), std, clip, _describe(JAX_NORM_EPSILON, clip, "running statistics")
+    return layers, clip_action, tuple(spec.obs_keys), norm
+
+
+def _sb3_parts(agent: str, ckpt: Path, env: Any) -> tuple[list[Any], bool, tuple[str, ...], Normaliser | None]:  # noqa: ANN401
+    """(layers, clip_action, observation keys, normaliser) of an SB3 checkpoint and its VecNormalize."""
+    from agents.factory import load_algorithm
+
+    layers, clip_action = sb3_actor(load_algorithm(agent, str(ckpt)))
+    keys = tuple(env.single_observation_space.spaces)  # agents.vec_env.SB3VecEnv's order
+    vecnorm = load_normalizer(vecnormalize_path(ckpt))
+    norm = None
+    if vecnorm is not None and vecnorm.norm_obs:
+        eps, clip = float(vecnorm.epsilon), float(vecnorm.clip_obs)
+        std = np.sqrt(np.asarray(vecnorm.obs_rms.var, np.float64) + eps)
+        norm = np.asarray(vecnorm.obs_rms.mean), std, clip, _describe(eps, clip, "VecNormalize statistics")
+    return layers, clip_action, keys, norm
 
 
 def extract_policy(run: str) -> ExportedPolicy:
@@ -216,43 +255,24 @@ def extract_policy(run: str) -> ExportedPolicy:
         raise ValueError(f"{run_dir / 'config.yaml'} has no agent.name or env.id") from None
     env = _make_env(settings)
     try:
-        mean = std = None
-        clip = 10.0
         if agent in ("ppo_jax", "apg"):
-            from agents.jax_policy import read_policy
-
-            spec, actor, stats, _ = read_policy(ckpt)
-            layers, clip_action = jax_actor(spec, actor)
-            keys = tuple(spec.obs_keys)
-            if spec.norm_obs:
-                mean = np.asarray(stats.mean, np.float64)
-                std = np.sqrt(np.asarray(stats.var, np.float64) + JAX_NORM_EPSILON)
-                clip = float(spec.clip_obs)
-                normaliser = f"x = clip((x - mean) / sqrt(var + {JAX_NORM_EPSILON:g}), -{clip:g}, {clip:g}) (the agent's running statistics)"
+            layers, clip_action, keys, norm = _jax_parts(ckpt)
         else:
-            from agents.factory import load_algorithm
-
-            layers, clip_action = sb3_actor(load_algorithm(agent, str(ckpt)))
-            keys = tuple(env.single_observation_space.spaces)  # agents.vec_env.SB3VecEnv's order
-            vecnorm = load_normalizer(vecnormalize_path(ckpt))
-            if vecnorm is not None and vecnorm.norm_obs:
-                mean, eps, clip = vecnorm.obs_rms.mean, vecnorm.epsilon, float(vecnorm.clip_obs)
-                std = np.sqrt(np.asarray(vecnorm.obs_rms.var, np.float64) + eps)
-                normaliser = f"x = clip((x - mean) / sqrt(var + {eps:g}), -{clip:g}, {clip:g}) (VecNormalize statistics)"
-        if mean is None:
-            normaliser = "none (the run did not normalise observations)"
+            layers, clip_action, keys, norm = _sb3_parts(agent, ckpt, env)
         fields = _obs_fields(env, keys)
-        if sum(size for _, _, size in fields) != layers[0].weight.shape[0]:
+        n_obs = sum(size for _, _, size in fields)
+        if n_obs != layers[0].weight.shape[0]:
             raise ValueError(f"the policy takes {layers[0].weight.shape[0]} inputs but the env's observation "
-                             f"{[k for k, _, _ in fields]} has {sum(s for _, _, s in fields)}")  # fmt: skip
+                             f"{list(keys)} has {n_obs}")  # fmt: skip
         spaces = env.single_observation_space.spaces
+        mean, std, clip, described = norm or (None, None, 0.0, "none (the run did not normalise observations)")
         return ExportedPolicy(
             layers=tuple(layers), clip_action=clip_action,
             obs_low=np.concatenate([np.ravel(spaces[k].low) for k in keys]).astype(np.float32),
             obs_high=np.concatenate([np.ravel(spaces[k].high) for k in keys]).astype(np.float32),
             obs_mean=None if mean is None else np.asarray(mean, np.float32),
             obs_std=None if std is None else np.asarray(std, np.float32), obs_clip=clip,
-            contract=_contract(str(ckpt), settings, env, fields, normaliser),
+            contract=_contract(str(ckpt), settings, env, fields, described),
         )  # fmt: skip
     finally:
         env.close()

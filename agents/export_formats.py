@@ -183,8 +183,12 @@ def to_c(policy: ExportedPolicy) -> str:
     for act, expr in _C_ACTIVATIONS.items():
         if any(layer.activation == act for layer in policy.layers):
             parts.append(f"static float act_{act}(float v) {{ return {expr}; }}\n")
-    body = ["    float a[CRAZYFLOW_WIDTH], b[CRAZYFLOW_WIDTH];", "    int i;", "    for (i = 0; i < CRAZYFLOW_N_OBS; ++i) {",
-            "        float v = clampf(obs[i], OBS_LOW[i], OBS_HIGH[i]);"]  # fmt: skip
+    body = [
+        "    float a[CRAZYFLOW_WIDTH], b[CRAZYFLOW_WIDTH];",
+        "    int i;",
+        "    for (i = 0; i < CRAZYFLOW_N_OBS; ++i) {",
+        "        float v = clampf(obs[i], OBS_LOW[i], OBS_HIGH[i]);",
+    ]
     if policy.obs_mean is not None:
         body.append("        v = clampf((v - OBS_MEAN[i]) / OBS_STD[i], -OBS_CLIP, OBS_CLIP);")
     body += ["        a[i] = v;", "    }"]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import re
 import shutil
 import subprocess
 from pathlib import Path
@@ -60,53 +61,62 @@ def _write_config(run: Path, settings: TrainSettings) -> None:
     (run / "config.yaml").write_text(yaml.safe_dump(dataclasses.asdict(settings), sort_keys=False))
 
 
-def _sb3_run(run: Path, agent: str, activation: str) -> None:
-    """A run folder of a briefly trained SB3 model, saved like agents.training (model.zip, vecnormalize.pkl)."""
+def _sb3_run(run: Path, agent: str, activation: str, observations: np.ndarray, norm_obs: bool = True) -> None:
+    """A run folder of an SB3 model, saved as agents.training saves it (model.zip, vecnormalize.pkl).
+
+    The normaliser's statistics are those of the recorded observations, folded in as VecNormalize
+    does during training; the actor's output layer is scaled up so that some actions reach the
+    clip or the tanh's saturation.
+    """
     kwargs = {"ppo": {"n_steps": 16, "batch_size": 64, "n_epochs": 1},
-              "sac": {"buffer_size": 1024, "learning_starts": 0, "batch_size": 32},
-              "td3": {"buffer_size": 1024, "learning_starts": 0, "batch_size": 32}}[agent]  # fmt: skip
-    settings = TrainSettings(env=EnvSettings(num_envs=16),
-                             agent=AgentSettings(name=agent, net_arch=[32, 32], activation=activation, kwargs=kwargs))  # fmt: skip
+              "sac": {"buffer_size": 1024}, "td3": {"buffer_size": 1024}}[agent]  # fmt: skip
+    net = {"net_arch": [32, 32], "activation": activation}
+    env = EnvSettings(num_envs=4, norm_obs=norm_obs)
+    settings = TrainSettings(env=env, agent=AgentSettings(name=agent, kwargs=kwargs, **net))
     _write_config(run, settings)
-    venv = VecNormalize(VecMonitor(make_sb3_vec_env(ENV_ID, 16, seed=0)), gamma=0.99)
+    # As agents.training: a VecNormalize that may scale only the rewards.
+    venv = VecNormalize(VecMonitor(make_sb3_vec_env(ENV_ID, 4, seed=0)), norm_obs=norm_obs, gamma=0.99)
+    if norm_obs:
+        venv.obs_rms.update(observations.astype(np.float64))
     model = make_algorithm(settings.agent, venv, seed=0)
-    model.learn(total_timesteps=256)
-    # Large output weights drive some actions into the clip or the tanh's saturation.
     head = model.policy.action_net if agent == "ppo" else model.policy.actor.mu
-    head = head if isinstance(head, torch.nn.Linear) else head[-2]
+    head = head if isinstance(head, torch.nn.Linear) else head[-2]  # TD3's mu ends in its Tanh
     with torch.no_grad():
-        head.weight.mul_(30.0)
+        # Raw observations reach 100 (ang_vel): their runs get smaller weights.
+        head.weight.mul_({"ppo": 100.0, "sac": 5.0, "td3": 5.0}[agent] * (1.0 if norm_obs else 0.1))
     model.save(run / "model.zip")
     venv.save(str(run / "vecnormalize.pkl"))
     venv.close()
 
 
-def _jax_run(run: Path, agent: str, activation: str) -> None:
-    """A run folder of a JAX agent, saved like agents.jax_training (model.zip with policy and statistics)."""
-    from agents.jax_policy import save_policy
+def _jax_run(run: Path, agent: str, activation: str, observations: np.ndarray, norm_obs: bool = True) -> None:
+    """A run folder of a JAX agent, saved as agents.jax_training saves it (model.zip: spec, actor, statistics)."""
+    import jax.numpy as jnp
+
+    from agents.jax_policy import init_stats, save_policy, update_stats
     from agents.jax_training import make_learner
 
-    settings = TrainSettings(env=EnvSettings(num_envs=16),
+    settings = TrainSettings(env=EnvSettings(num_envs=4, norm_obs=norm_obs),
                              agent=AgentSettings(name=agent, net_arch=[32, 32], activation=activation))  # fmt: skip
     _write_config(run, settings)
     learner, env = make_learner(settings)
-    state = jax.jit(learner.init)(jax.random.key(0), env.state)
-    _, stats = learner.actor_params(state)  # the running statistics of the first observations
-    obs_dim = int(stats.mean.shape[0])
-    spec = learner.spec(obs_dim)
-    actor = spec.actor(out_scale=5.0).init(jax.random.key(1), np.zeros((1, obs_dim), np.float32))
-    save_policy(run / "model.zip", spec, actor, stats, extra={"env_steps": 0})
     env.close()
+    spec = learner.spec(N_OBS)
+    stats = update_stats(init_stats(N_OBS), jnp.asarray(observations))  # as the learner folds in each batch
+    actor = spec.actor(out_scale=1.0 if norm_obs else 0.2).init(jax.random.key(1), jnp.zeros((1, N_OBS)))
+    save_policy(run / "model.zip", spec, actor, stats, extra={"env_steps": 0})
 
 
-RUNS = [("ppo", "tanh"), ("sac", "relu"), ("td3", "elu"), ("ppo_jax", "elu"), ("apg", "silu")]
+#: (agent, activation, normalised observations): every exported activation, with and without a normaliser.
+RUNS = [("ppo", "tanh", True), ("ppo", "silu", False), ("sac", "relu", True), ("td3", "elu", True),
+        ("ppo_jax", "elu", True), ("ppo_jax", "relu", False), ("apg", "silu", True)]  # fmt: skip
 
 
-@pytest.fixture(scope="module", params=RUNS, ids=[f"{a}-{act}" for a, act in RUNS])
-def run(request, tmp_path_factory):
-    agent, activation = request.param
+@pytest.fixture(scope="module", params=RUNS, ids=[f"{a}-{act}{'' if n else '-raw'}" for a, act, n in RUNS])
+def run(request, tmp_path_factory, observations):
+    agent, activation, norm_obs = request.param
     path = tmp_path_factory.mktemp(agent) / "run"
-    (_jax_run if agent in ("ppo_jax", "apg") else _sb3_run)(path, agent, activation)
+    (_jax_run if agent in ("ppo_jax", "apg") else _sb3_run)(path, agent, activation, observations, norm_obs)
     return path
 
 
@@ -115,23 +125,28 @@ def _inputs(observations):
     return np.concatenate([observations, 30.0 * observations[:100]]).astype(np.float32)
 
 
-def _expected(run, inputs):
-    """The Python policy (agents.checkpoint.load_run_policy) on the inputs clipped to the env's bounds."""
-    import gymnasium
+@pytest.fixture(scope="module")
+def obs_space():
+    """The flat observation space the SB3 adapter gives the policies."""
+    env = make_sb3_vec_env(ENV_ID, 1)
+    env.close()
+    return env.observation_space
 
+
+def _expected(run, inputs, obs_space):
+    """The Python policy (agents.checkpoint.load_run_policy) on the inputs clipped to the env's bounds."""
     policy, _ = load_run_policy(str(run))
-    space = gymnasium.spaces.flatten_space(gymnasium.make_vec(ENV_ID, num_envs=1).unwrapped.single_observation_space)
-    return np.asarray(policy(np.clip(inputs, space.low, space.high)), np.float32)
+    return np.asarray(policy(np.clip(inputs, obs_space.low, obs_space.high)), np.float32)
 
 
 @pytest.mark.integration
-def test_c_file_compiles_and_matches_the_python_policy(run, observations, tmp_path):
+def test_c_file_compiles_and_matches_the_python_policy(run, observations, obs_space, tmp_path):
     if CC is None:
         pytest.skip("no system C compiler (cc) on PATH")
     source = export(str(run), "c", tmp_path / "policy.c")
     text = source.read_text()
     assert [line for line in text.splitlines() if line.startswith("#include")] == ["#include <math.h>"]
-    assert "obs[3:6]   difference_to_goal" in text and "[qx, qy, qz, qw]" in text and "50 Hz" in text
+    assert re.search(r"obs\[3:6\] +difference_to_goal", text) and "[qx, qy, qz, qw]" in text and "50 Hz" in text
     (tmp_path / "main.c").write_text(MAIN_C % ((N_OBS,) * 4))
     exe = tmp_path / "policy"
     subprocess.run([CC, "-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror", "-O2", "-o", str(exe),
@@ -139,21 +154,21 @@ def test_c_file_compiles_and_matches_the_python_policy(run, observations, tmp_pa
     inputs = _inputs(observations)
     proc = subprocess.run([str(exe)], input=inputs.tobytes(), capture_output=True, check=True)
     actions = np.frombuffer(proc.stdout, np.float32).reshape(-1, 4)
-    expected = _expected(run, inputs)
+    expected = _expected(run, inputs, obs_space)
     assert actions.shape == expected.shape == (1100, 4)
     assert np.abs(expected).max() > 0.5  # the comparison covers large actions, not only ones near zero
     np.testing.assert_allclose(actions, expected, rtol=0, atol=ATOL)
 
 
 @pytest.mark.integration
-def test_onnx_model_matches_the_python_policy(run, observations, tmp_path):
+def test_onnx_model_matches_the_python_policy(run, observations, obs_space, tmp_path):
     ort = pytest.importorskip("onnxruntime")
     path = export(str(run), "onnx", tmp_path / "policy.onnx")
     session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     assert [i.name for i in session.get_inputs()] == ["obs"] and [o.name for o in session.get_outputs()] == ["action"]
     inputs = _inputs(observations)
     (actions,) = session.run(["action"], {"obs": inputs})
-    np.testing.assert_allclose(actions, _expected(run, inputs), rtol=0, atol=ATOL)
+    np.testing.assert_allclose(actions, _expected(run, inputs, obs_space), rtol=0, atol=ATOL)
     # one observation at a time, as on the drone
     (single,) = session.run(["action"], {"obs": inputs[:1]})
     np.testing.assert_allclose(single, actions[:1], rtol=0, atol=ATOL)
@@ -161,10 +176,10 @@ def test_onnx_model_matches_the_python_policy(run, observations, tmp_path):
 
 def test_contract_documents_the_action_scaling(tmp_path):
     """The attitude command the header promises is the one the env computes for the same action."""
+    import gymnasium
+
     from agents.export import action_mapping
     from crazyflow_envs.actions import ActionScale
-
-    import gymnasium
 
     env = gymnasium.make_vec(ENV_ID, num_envs=1).unwrapped
     offset, slope = action_mapping(env)
@@ -176,9 +191,9 @@ def test_contract_documents_the_action_scaling(tmp_path):
     env.close()
 
 
-def test_cli_writes_the_file_and_reports_bad_input_in_one_line(tmp_path, capsys):
+def test_cli_writes_the_file_and_reports_bad_input_in_one_line(tmp_path, capsys, observations):
     run = tmp_path / "run"
-    _jax_run(run, "ppo_jax", "tanh")
+    _jax_run(run, "ppo_jax", "tanh", observations)
     assert main([str(run), "--format", "onnx"]) == 0
     assert (run / "policy.onnx").stat().st_size > 0
     assert capsys.readouterr().out.strip() == str(run / "policy.onnx")

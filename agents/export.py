@@ -20,7 +20,8 @@ from typing import Any
 import numpy as np
 
 from agents.checkpoint import load_normalizer, load_settings, resolve_checkpoint, vecnormalize_path
-from agents.export_formats import ExportedPolicy, to_c, to_onnx
+from agents.config import JAX_AGENTS, SB3_AGENTS
+from agents.export_formats import Dense, ExportedPolicy, to_c, to_onnx
 
 FORMATS = {"onnx": (to_onnx, "policy.onnx"), "c": (to_c, "policy.c")}
 #: The epsilon of `agents.jax_policy.normalize`: (x - mean) / sqrt(var + 1e-8).
@@ -48,10 +49,8 @@ COMMAND_DOCS = {
 _TORCH_ACTIVATIONS = {"Tanh": "tanh", "ReLU": "relu", "SiLU": "silu"}
 
 
-def _dense_layers(modules: list[Any]) -> list[Any]:
+def _dense_layers(modules: list[Any]) -> list[Dense]:
     """Dense layers of a sequence of torch modules (Linear followed by optional activations)."""
-    from agents.export_formats import Dense
-
     layers: list[Dense] = []
     for m in modules:
         kind = type(m).__name__
@@ -67,17 +66,15 @@ def _dense_layers(modules: list[Any]) -> list[Any]:
     return layers
 
 
-def _with_output(layers: list[Any], squash: bool) -> list[Any]:
+def _with_output(layers: list[Dense], squash: bool) -> list[Dense]:
     """Layers with a tanh on the last one when the policy squashes its mean."""
-    from agents.export_formats import Dense
-
     last = layers[-1]
     if squash and last.activation is None:
         layers = [*layers[:-1], Dense(last.weight, last.bias, "tanh")]
     return layers
 
 
-def sb3_actor(model: Any) -> tuple[list[Any], bool]:  # noqa: ANN401
+def sb3_actor(model: Any) -> tuple[list[Dense], bool]:  # noqa: ANN401
     """(dense layers, clip_action) of an SB3 PPO, SAC or TD3 model's deterministic actor."""
     from stable_baselines3.common.policies import ActorCriticPolicy
     from stable_baselines3.common.torch_layers import FlattenExtractor
@@ -92,7 +89,7 @@ def sb3_actor(model: Any) -> tuple[list[Any], bool]:  # noqa: ANN401
     elif hasattr(policy, "actor") and hasattr(policy.actor, "latent_pi"):  # SAC: tanh of the mean
         extractor, modules, squash = policy.actor.features_extractor, [*policy.actor.latent_pi, policy.actor.mu], True
     elif hasattr(policy, "actor") and hasattr(policy.actor, "mu"):  # TD3: the actor ends in its own Tanh
-        extractor, modules, squash = policy.actor.features_extractor, list(policy.actor.mu), False
+        extractor, modules, squash = policy.actor.features_extractor, list(policy.actor.mu), True
     else:
         raise ValueError(f"{type(model).__name__} policies cannot be exported; expected PPO, SAC or TD3")
     if not isinstance(extractor, FlattenExtractor):
@@ -101,10 +98,8 @@ def sb3_actor(model: Any) -> tuple[list[Any], bool]:  # noqa: ANN401
     return _with_output(layers, squash), not squash
 
 
-def jax_actor(spec: Any, actor_params: Any) -> tuple[list[Any], bool]:  # noqa: ANN401
+def jax_actor(spec: Any, actor_params: Any) -> tuple[list[Dense], bool]:  # noqa: ANN401
     """(dense layers, clip_action) of a JAX agent's actor (`agents.jax_policy.MLP` parameters)."""
-    from agents.export_formats import Dense
-
     params = actor_params["params"]
     names = sorted(params, key=lambda k: int(k.rsplit("_", 1)[1]))  # Dense_0, Dense_1, ...
     layers = [Dense(np.asarray(params[k]["kernel"], np.float32), np.asarray(params[k]["bias"], np.float32),
@@ -121,8 +116,10 @@ def _make_env(settings: dict[str, Any]) -> Any:  # noqa: ANN401
     env_cfg = settings["env"]
     if env_cfg.get("name") == "swarm":
         raise ValueError("swarm runs cannot be exported yet: the exporter handles single-drone envs")
+    # Where the run trained does not change the observation or the action map: build it on the CPU.
+    kwargs = {k: v for k, v in (env_cfg.get("kwargs") or {}).items() if k not in ("device", "devices", "step_kernel")}
     try:
-        return gymnasium.make_vec(env_cfg["id"], num_envs=1, **(env_cfg.get("kwargs") or {})).unwrapped
+        return gymnasium.make_vec(env_cfg["id"], num_envs=1, **kwargs).unwrapped
     except Exception as e:  # an unknown id or a bad keyword: the run's config.yaml does not fit this code
         raise ValueError(f"the run's env {env_cfg.get('id')!r} could not be built ({type(e).__name__}: {e})") from None
 
@@ -215,7 +212,7 @@ def _describe(eps: float, clip: float, source: str) -> str:
     return f"x = clip((x - mean) / sqrt(var + {eps:g}), -{clip:g}, {clip:g}) ({source})"
 
 
-def _jax_parts(ckpt: Path) -> tuple[list[Any], bool, tuple[str, ...], Normaliser | None]:
+def _jax_parts(ckpt: Path) -> tuple[list[Dense], bool, tuple[str, ...], Normaliser | None]:
     """(layers, clip_action, observation keys, normaliser) of a JAX-agent checkpoint."""
     from agents.jax_policy import read_policy
 
@@ -229,7 +226,7 @@ def _jax_parts(ckpt: Path) -> tuple[list[Any], bool, tuple[str, ...], Normaliser
     return layers, clip_action, tuple(spec.obs_keys), norm
 
 
-def _sb3_parts(agent: str, ckpt: Path, env: Any) -> tuple[list[Any], bool, tuple[str, ...], Normaliser | None]:  # noqa: ANN401
+def _sb3_parts(agent: str, ckpt: Path, env: Any) -> tuple[list[Dense], bool, tuple[str, ...], Normaliser | None]:  # noqa: ANN401
     """(layers, clip_action, observation keys, normaliser) of an SB3 checkpoint and its VecNormalize."""
     from agents.factory import load_algorithm
 
@@ -253,9 +250,11 @@ def extract_policy(run: str) -> ExportedPolicy:
         settings["env"]["id"]
     except (KeyError, TypeError):
         raise ValueError(f"{run_dir / 'config.yaml'} has no agent.name or env.id") from None
+    if agent not in SB3_AGENTS + JAX_AGENTS:
+        raise ValueError(f"agent {agent!r} of {run_dir} is unknown; expected one of {SB3_AGENTS + JAX_AGENTS}")
     env = _make_env(settings)
     try:
-        if agent in ("ppo_jax", "apg"):
+        if agent in JAX_AGENTS:
             layers, clip_action, keys, norm = _jax_parts(ckpt)
         else:
             layers, clip_action, keys, norm = _sb3_parts(agent, ckpt, env)

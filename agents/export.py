@@ -124,7 +124,7 @@ def _make_env(settings: dict[str, Any]) -> Any:  # noqa: ANN401
         raise ValueError(f"the run's env {env_cfg.get('id')!r} could not be built ({type(e).__name__}: {e})") from None
 
 
-def _obs_fields(env: Any, keys: tuple[str, ...]) -> list[tuple[str, int, int]]:  # noqa: ANN401
+def obs_layout(env: Any, keys: tuple[str, ...]) -> list[tuple[str, int, int]]:  # noqa: ANN401
     """(key, start, size) of each observation entry in the flat order `keys`."""
     spaces = env.single_observation_space.spaces
     unknown = sorted(set(keys) - set(spaces))
@@ -258,7 +258,7 @@ def extract_policy(run: str) -> ExportedPolicy:
             layers, clip_action, keys, norm = _jax_parts(ckpt)
         else:
             layers, clip_action, keys, norm = _sb3_parts(agent, ckpt, env)
-        fields = _obs_fields(env, keys)
+        fields = obs_layout(env, keys)
         n_obs = sum(size for _, _, size in fields)
         if n_obs != layers[0].weight.shape[0]:
             raise ValueError(f"the policy takes {layers[0].weight.shape[0]} inputs but the env's observation "

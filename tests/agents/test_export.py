@@ -179,15 +179,37 @@ def test_contract_documents_the_action_scaling(tmp_path):
     import gymnasium
 
     from agents.export import action_mapping
-    from crazyflow_envs.actions import ActionScale
+    from crazyflow_envs.actions import ActionScale, hover_thrust
 
     env = gymnasium.make_vec(ENV_ID, num_envs=1).unwrapped
     offset, slope = action_mapping(env)
     scale = ActionScale()
     np.testing.assert_allclose(np.diag(slope)[:3], [scale.max_tilt, scale.max_tilt, scale.max_yaw], rtol=1e-6)
     np.testing.assert_allclose(offset[:3], 0.0)
-    weight = float(env.sim.default_data.params.mass.ravel()[0]) * 9.81
-    assert 0.5 * weight < offset[3] < 1.5 * weight and slope[3, 3] > 0  # thrust centred on hover
+    params = env.sim.default_data.params
+    assert offset[3] == pytest.approx(float(hover_thrust(params, env.cfg.dynamics).ravel()[0]))  # zero = hover
+    assert slope[3, 3] > 0 and np.count_nonzero(slope) == 4  # each command entry follows one action entry
+    env.close()
+
+
+def test_layout_is_the_flattening_order_of_the_policy(tmp_path):
+    """Each documented slice of the flat observation holds that entry of the env's Dict observation."""
+    import gymnasium
+
+    from agents.export import obs_layout
+    from agents.vec_env import flatten_obs
+
+    env = gymnasium.make_vec("DroneFigureEightTrajectory-v0", num_envs=3, n_samples=4).unwrapped
+    obs, _ = env.reset(seed=0)
+    keys = tuple(env.single_observation_space.spaces)  # what SB3VecEnv and the JAX agents flatten by
+    layout = obs_layout(env, keys)
+    flat = flatten_obs(obs, keys)
+    assert [k for k, _, _ in layout] == ["ang_vel", "local_samples", "pos", "quat", "vel"]
+    assert sum(size for _, _, size in layout) == flat.shape[1] == 25
+    for key, start, size in layout:
+        np.testing.assert_array_equal(flat[:, start : start + size], obs[key].reshape(3, -1))
+    with pytest.raises(ValueError, match="does not have"):
+        obs_layout(env, ("pos", "goal"))
     env.close()
 
 
@@ -211,3 +233,12 @@ def test_cli_writes_the_file_and_reports_bad_input_in_one_line(tmp_path, capsys,
     assert "tflite" in err and len(err.strip().splitlines()) == 1
     with pytest.raises(ValueError, match="format"):
         export(str(run), "tflite")
+
+
+def test_non_finite_weights_are_refused():
+    from agents.export_formats import Dense, ExportedPolicy
+
+    w = np.ones((2, 4), np.float32)
+    w[0, 1] = np.nan
+    with pytest.raises(ValueError, match="non-finite"):
+        ExportedPolicy((Dense(w, np.zeros(4, np.float32), None),), True, -np.ones(2), np.ones(2), None, None, 0.0, ())

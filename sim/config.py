@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import operator
 from enum import Enum
 
 
@@ -51,20 +52,42 @@ def parse_enum(enum_cls: type[Enum], value: object, argument: str) -> Enum:
         raise ConfigError(f"{argument}={value!r} is not valid; expected one of: {options}") from None
 
 
+def as_int(value: object) -> int | None:
+    """`value` as a Python int if it is an integer (Python or NumPy, not bool), else None."""
+    if isinstance(value, bool) or type(value).__name__ == "bool_":
+        return None
+    try:
+        return operator.index(value)  # int, np.integer and 0-d integer arrays; floats refuse
+    except TypeError:
+        return None
+
+
 def check_count(value: object, argument: str) -> int:
-    """Validate a positive integer count such as n_worlds or n_drones."""
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+    """Validate a positive integer count such as n_worlds or n_drones (NumPy integers included)."""
+    n = as_int(value)
+    if n is None or n < 1:
         raise ConfigError(f"{argument} must be an integer >= 1, got {value!r}")
-    return value
+    return n
+
+
+def check_seed(value: object, argument: str) -> int:
+    """Validate a seed: any non-negative integer (Python or NumPy), as Gymnasium documents seeds."""
+    n = as_int(value)
+    if n is None or n < 0:
+        raise ConfigError(f"{argument} must be an integer >= 0, got {value!r}")
+    return n
 
 
 def check_freq(value: object, argument: str) -> int:
-    """Validate a positive integer frequency in Hz."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+    """Validate a positive integer frequency in Hz (an integral float such as 500.0 is accepted)."""
+    n = as_int(value)
+    if n is None:
+        if isinstance(value, bool) or not isinstance(value, float) or not math.isfinite(value) or value != int(value):
+            raise ConfigError(f"{argument} must be a positive integer in Hz, got {value!r}")
+        n = int(value)
+    if n <= 0:
         raise ConfigError(f"{argument} must be a positive integer in Hz, got {value!r}")
-    if value <= 0 or int(value) != value:
-        raise ConfigError(f"{argument} must be a positive integer in Hz, got {value!r}")
-    return int(value)
+    return n
 
 
 def controller_period(freq: int, ctrl_freq: int, argument: str) -> int:

@@ -19,6 +19,7 @@ from sim.config import (
     Integrator,
     check_count,
     check_freq,
+    check_seed,
     controller_period,
     parse_enum,
 )
@@ -35,8 +36,21 @@ from sim.stages import (
     make_refresh_deriv,
     twin,
 )
-from sim.state import CMD_SIZE, SimData, make_controls, make_core, make_state, make_state_deriv, stage_command
+from sim.state import (
+    CMD_SIZE,
+    SimData,
+    check_data,
+    make_controls,
+    make_core,
+    make_state,
+    make_state_deriv,
+    seed_key,
+    stage_command,
+)
 from sim.step import ResetStageFn, StepFn, compile_reset, compile_step
+
+#: Step counters are int32, so one `step` call advances at most this many steps.
+MAX_STEPS = 2**31 - 1
 
 if TYPE_CHECKING:
     import mujoco
@@ -121,11 +135,11 @@ class Sim:
             raise ConfigError(f"device={device!r} is not available: {e}") from None
         self.device = self.devices[0]
         self.step_kernel = self._resolve_step_kernel(step_kernel)
-        if not isinstance(rng_key, (int, jax.Array)) or isinstance(rng_key, bool):
-            raise ConfigError(f"rng_key must be an int seed or a JAX key, got {rng_key!r}")
+        if not isinstance(rng_key, jax.Array):
+            rng_key = check_seed(rng_key, "rng_key")  # any non-negative int, NumPy integers included
 
         self.default_data = self._place(self._make_data(rng_key))
-        self.data = self.default_data  # the setter also clears the packed state (see `data`)
+        self._set_data(self.default_data)  # also clears the packed state (see `data`)
         self.step_pipeline: dict[str, StageFn] = self._default_step_pipeline()
         self.reset_pipeline: dict[str, ResetStageFn] = {}
         self._closed = False
@@ -184,7 +198,7 @@ class Sim:
         self._step = compile_step(stages, make_refresh_deriv(self.dynamics), self.step_kernel, per_shard_devices)
         self._packs = len(self.devices) == 1 and self._n_worlds * self._n_drones <= packed_step.MAX_PACKED_DRONES
         self._packed_step = packed_step.compile_packed_step(self._step.advance, self.control)
-        self.data = data  # and forget the packed specs of the old pipeline
+        self._set_data(data)  # and forget the packed specs of the old pipeline
         return self._step
 
     def build_reset_fn(self) -> Any:  # noqa: ANN401
@@ -256,6 +270,11 @@ class Sim:
 
     @data.setter
     def data(self, value: SimData) -> None:
+        check_data(value, self.default_data)  # a mismatch would fail later, deep inside a compiled step
+        self._set_data(value)
+
+    def _set_data(self, value: SimData) -> None:
+        """Replace the data without checking it (it comes from this sim's own compiled functions)."""
         self._data = value
         self._packed: tuple | None = None  # (PackedSpec, buffers, loose leaves) after a packed step
         self._stale = False  # whether `_packed` is newer than `_data`
@@ -274,16 +293,16 @@ class Sim:
     def _take_deferred(self) -> None:
         if self._deferred is not None:
             source, self._deferred = self._deferred, None
-            self.data = source()
+            self._set_data(source())
 
     def step(self, n_steps: int = 1) -> None:
         """Advance every world by `n_steps` sim steps of 1/freq s."""
         self._check_open()
-        if isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
-            raise ValueError(f"n_steps must be an integer >= 1, got {n_steps!r}")
+        if isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) or not 1 <= n_steps <= MAX_STEPS:
+            raise ValueError(f"n_steps must be an integer in [1, {MAX_STEPS}], got {n_steps!r}")
         self._take_deferred()
         if not self._packs:
-            self.data = self._step(self.data, n_steps=int(n_steps))
+            self._set_data(self._step(self.data, n_steps=int(n_steps)))
             return
         n_steps = int(n_steps)
         spec = self._specs.get(n_steps)
@@ -302,14 +321,12 @@ class Sim:
     def reset(self, mask: jax.Array | np.ndarray | None = None) -> None:
         """Return the worlds selected by the (n_worlds,) bool `mask` (all when None) to their defaults."""
         self._check_open()
-        self.data = self._reset(self.data, self.default_data, self._world_mask(mask))
+        self._set_data(self._reset(self.data, self.default_data, self._world_mask(mask)))
 
     def seed(self, seed: int) -> None:
         """Restart the sim's random stream from `seed`."""
-        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
-            raise ValueError(f"seed must be an integer, got {seed!r}")
-        key = self._place(jax.random.key(int(seed)))
-        self.data = self.data.replace(core=self.data.core.replace(rng_key=key))
+        key = self._place(seed_key(check_seed(seed, "seed")))
+        self._set_data(self.data.replace(core=self.data.core.replace(rng_key=key)))
         self.default_data = self.default_data.replace(core=self.default_data.core.replace(rng_key=key))
 
     def _place(self, tree: Any) -> Any:  # noqa: ANN401
@@ -366,7 +383,7 @@ class Sim:
         if self._packs:  # staged by the next step, or when `data` is read
             self._pending_cmd = cmd
             return
-        self.data = self._with_command(self.data, cmd)
+        self._set_data(self._with_command(self.data, cmd))
 
     def _with_command(self, data: SimData, cmd: np.ndarray | jax.Array) -> SimData:
         """`data` with `cmd` (validated by `_stage`) as the staged command, on the sim's device(s)."""
@@ -400,7 +417,8 @@ class Sim:
     @property
     def mjx_data(self) -> mjx.Data:
         """Batched MJX data (n_worlds, ...) posed like `data`; poses are copied only when stale."""
-        d, self.data = self._get_scene().mjx_data(self.data)
+        d, data = self._get_scene().mjx_data(self.data)
+        self._set_data(data)
         return d
 
     def build_mjx(self) -> None:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -180,9 +182,59 @@ def make_controls(control: Control, dynamics: Dynamics, n_worlds: int, n_drones:
     return SimControls(**out)
 
 
+def seed_key(seed: int) -> jax.Array:
+    """The JAX key of a non-negative int seed of any size; seeds below 2**32 give `jax.random.key(seed)`.
+
+    `jax.random.key` takes only what fits a C long (and, without x64, 32 bits), while Gymnasium
+    documents any non-negative int as a seed: the low 32 bits make the key and every further
+    32-bit word is folded in, so different seeds give different keys.
+    """
+    key = jax.random.key(seed & 0xFFFFFFFF)
+    seed >>= 32
+    while seed:
+        key = jax.random.fold_in(key, seed & 0xFFFFFFFF)
+        seed >>= 32
+    return key
+
+
+def check_data(value: object, like: SimData, argument: str = "sim.data") -> None:
+    """Raise ValueError unless `value` has the tree structure, leaf shapes and dtypes of `like`."""
+    leaves, treedef = jax.tree.flatten(value)
+    like_leaves, like_treedef = jax.tree.flatten(like)
+    if treedef != like_treedef:
+        got = {jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_flatten_with_path(value)[0]}
+        want = {jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_flatten_with_path(like)[0]}
+        diff = [f"{p} missing" for p in sorted(want - got)] + [f"{p} unexpected" for p in sorted(got - want)]
+        detail = ", ".join(diff[:4]) or ", ".join(_static_diff(value, like, argument)[:4])
+        detail = f": {detail}" if detail else ""
+        raise ValueError(f"{argument} must have the structure of the sim's data ({type(like).__name__}){detail}")
+    for i, (a, b) in enumerate(zip(leaves, like_leaves, strict=True)):
+        if np.shape(a) != b.shape or getattr(a, "dtype", None) != b.dtype:
+            path = jax.tree_util.keystr(jax.tree_util.tree_flatten_with_path(like)[0][i][0])
+            raise ValueError(
+                f"{argument}{path} must have shape {b.shape} and dtype {b.dtype}, "
+                f"got shape {np.shape(a)} and dtype {getattr(a, 'dtype', type(a).__name__)}"
+            )
+
+
+def _static_diff(value: object, like: object, path: str) -> list[str]:
+    """The static (non-pytree) fields that differ between two trees of dataclasses, as 'path=a, expected b'."""
+    if type(value) is not type(like) or not dataclasses.is_dataclass(like):
+        return []
+    out = []
+    for f in dataclasses.fields(like):
+        a, b = getattr(value, f.name), getattr(like, f.name)
+        if f.metadata.get("static"):
+            if a != b:
+                out.append(f"{path}.{f.name}={a!r}, expected {b!r}")
+        else:
+            out.extend(_static_diff(a, b, f"{path}.{f.name}"))
+    return out
+
+
 def make_core(freq: int, n_worlds: int, n_drones: int, rng_key: int | jax.Array) -> SimCore:
     """Step counters at zero, the PRNG key, and a stale MJX flag."""
-    key = jax.random.key(rng_key) if isinstance(rng_key, int) else rng_key
+    key = seed_key(rng_key) if isinstance(rng_key, int) else rng_key
     return SimCore(
         steps=jnp.zeros((n_worlds, 1), jnp.int32),
         rng_key=key,

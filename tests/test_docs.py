@@ -41,6 +41,21 @@ def test_site_builds_strictly(tmp_path):
     assert (tmp_path / "site" / "tasks" / "reach_pos" / "index.html").exists()
 
 
+def _readme_block(heading: str) -> str:
+    """The first Python code block after `heading` in README.md."""
+    text = (ROOT / "README.md").read_text().split(f"\n{heading}\n", 1)[1]
+    return re.search(r"```python\n(.*?)```", text, re.DOTALL).group(1)
+
+
+@pytest.mark.integration
+def test_readme_simulator_snippet_hovers(capsys):
+    namespace: dict = {}
+    exec(compile(_readme_block("## The simulator"), "README.md", "exec"), namespace)  # noqa: S102
+    z = np.asarray(namespace["sim"].data.states.pos[:, 0, 2])
+    assert np.all(np.abs(z - 0.5) < 0.05), z  # the command is a hover at 0.5 m
+    assert "[[" in capsys.readouterr().out  # it prints the positions
+
+
 @pytest.mark.unit
 def test_included_files_exist():
     pages = list(DOCS.rglob("*.md"))

@@ -1,55 +1,137 @@
 """Train a policy: `python train.py` (PPO on DroneReachPos-v0), `python train.py env=landing agent=sac`.
 
-Hydra composes configs/train.yaml; every run writes into its own folder under runs/: the model,
-config.yaml, TensorBoard logs, learning_curve.png, summary.json and an evaluation recording.
+Hydra composes configs/train.yaml; every run claims its own folder under runs/ (see agents/runs.py)
+and writes the model, config.yaml, TensorBoard logs, learning_curve.png, summary.json and an
+evaluation recording into it. Ctrl-C or SIGTERM stops at the next safe point with a checkpoint
+and one line saying how to resume; `resume=RUN` continues RUN in place.
 """
 
 from __future__ import annotations
 
+import os
+import secrets
 import sys
-from pathlib import Path
 
-import hydra
-import yaml
-from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig, OmegaConf
+from agents import interrupt
 
-from agents.config import JAX_AGENTS, TrainSettings, register_configs
+interrupt.install()  # first: a Ctrl-C during the imports below must not become a traceback
+
+from agents.jax_cache import configure_compilation_cache  # noqa: E402
+
+configure_compilation_cache()  # before JAX is imported
+_FULL_ERRORS = bool(os.environ.get("HYDRA_FULL_ERROR"))
+os.environ["HYDRA_FULL_ERROR"] = "1"  # Hydra raises its errors (below: one line) instead of printing them
+
+import logging  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import hydra  # noqa: E402
+import yaml  # noqa: E402
+from hydra.core.hydra_config import HydraConfig  # noqa: E402
+from hydra.errors import HydraException  # noqa: E402
+from omegaconf import DictConfig, OmegaConf  # noqa: E402
+from omegaconf.errors import OmegaConfBaseException  # noqa: E402
+
+from agents import runs  # noqa: E402
+from agents.config import JAX_AGENTS, TrainSettings, register_configs  # noqa: E402
 
 register_configs()
+# Hydra logs at INFO; JAX's backend probing ("Unable to initialize backend 'tpu'") is no news to a user.
+logging.getLogger("jax").setLevel(logging.WARNING)
+# The run folder's suffix: one per process, drawn once (6 hex digits; `runs.claim` catches the rare clash).
+_RUN_SUFFIX = secrets.token_hex(3)
+OmegaConf.register_new_resolver("run_suffix", lambda: _RUN_SUFFIX, replace=True)
+
+
+def _settings(cfg: DictConfig) -> TrainSettings:
+    """The typed settings: the composed config, or for `resume=RUN` RUN's saved one plus the overrides."""
+    if cfg.resume is None:
+        return OmegaConf.to_object(cfg)  # runs the dataclasses' validation
+    hc = HydraConfig.get()
+    _, run_dir = runs.resume_point(cfg.resume)
+    merged = runs.resume_settings(run_dir, list(hc.overrides.task), {k for k in hc.runtime.choices if "/" not in k})
+    try:
+        return OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(TrainSettings), merged))
+    except OmegaConfBaseException as e:
+        raise ValueError(f"resume: {one_line(e)}") from None
+
+
+def _train(settings: TrainSettings, run_dir: Path) -> dict:
+    interrupt.check(0)
+    if settings.agent.name in JAX_AGENTS:
+        from agents.jax_training import train_jax as train
+    else:
+        from agents.training import train_sb3 as train
+    interrupt.check(0)  # the imports take seconds
+    return train(settings, run_dir)
 
 
 def run(cfg: DictConfig) -> dict:
-    """Validate the composed config and train; returns the run summary."""
-    settings: TrainSettings = OmegaConf.to_object(cfg)  # runs the dataclasses' validation
-    run_dir = Path(HydraConfig.get().runtime.output_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "config.yaml").write_text(yaml.safe_dump(OmegaConf.to_container(cfg, resolve=True), sort_keys=False))
-    if settings.agent.name in JAX_AGENTS:
-        from agents.jax_training import train_jax
-
-        summary = train_jax(settings, run_dir)
+    """Validate the config, claim (or, resuming, reuse) the run folder and train; returns the run summary."""
+    hydra_dir = Path(HydraConfig.get().runtime.output_dir)
+    try:
+        settings = _settings(cfg)
+    except BaseException:
+        runs.remove_if_empty(hydra_dir)  # Hydra made it before the config could be checked
+        raise
+    resuming = settings.resume is not None
+    run_dir = runs.resume_point(settings.resume)[1] if resuming else hydra_dir
+    config_text = yaml.safe_dump(OmegaConf.to_container(OmegaConf.structured(settings)), sort_keys=False)
+    if resuming:
+        if run_dir.resolve() != hydra_dir.resolve():
+            runs.remove_if_empty(hydra_dir)
+        (run_dir / runs.CONFIG).write_text(config_text)  # the budget and schedule of the continued run
     else:
-        from agents.training import train_sb3
+        runs.claim(run_dir, config_text)
+    interrupt.set_run(run_dir)
+    try:
+        summary = _train(settings, run_dir)
+        interrupt.check(summary["env_steps"])  # came after training: the run is saved, skip the recording
+        if settings.record:
+            from agents.recording import record_evaluation
 
-        summary = train_sb3(settings, run_dir)
-    if settings.record:
-        from agents.recording import record_evaluation
-
-        record_evaluation(settings, run_dir)
+            record_evaluation(settings, run_dir)
+    except interrupt.Interrupted as e:
+        interrupt.report(e.steps)
+        sys.exit(e.exit_code)
+    except BaseException:
+        if not resuming:
+            runs.discard(run_dir)  # a run that failed before its first checkpoint leaves no folder
+        raise
     print(f"run folder: {run_dir}\n" + yaml.safe_dump(summary, sort_keys=False), end="")
     return summary
 
 
 @hydra.main(version_base="1.3", config_path="configs", config_name="train")
-def main(cfg: DictConfig) -> None:
-    """Hydra entry point; user errors end with one line on stderr and exit status 2."""
+def main(cfg: DictConfig) -> float:
+    """Hydra entry point; returns the objective (`objective`, a summary key) for sweepers such as optuna."""
     try:
-        run(cfg)
+        return float(run(cfg)[cfg.objective])
     except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
+        print(f"error: {one_line(e)}", file=sys.stderr)
         sys.exit(2)
 
 
+def one_line(e: BaseException) -> str:
+    """An exception (and, for Hydra's, its cause) as one line."""
+    parts: list[str] = []
+    while e is not None and len(parts) < 3:
+        lines = str(e).split("\n")
+        text = " ".join(lines[0].split()).rstrip(".")
+        options = [ln.strip() for ln in lines if ln.startswith("\t") and "=" not in ln]  # Hydra's "Available options"
+        if options:
+            text += f" (available: {', '.join(options)})"
+        if text and text not in parts:
+            parts.append(text)
+        e = e.__cause__
+    return ": ".join(parts)
+
+
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except (HydraException, OmegaConfBaseException) as e:  # unknown keys or groups, bad types, bad syntax
+        if _FULL_ERRORS:
+            raise
+        print(f"error: {one_line(e)}", file=sys.stderr)
+        sys.exit(2)

@@ -1,4 +1,4 @@
-"""Training callbacks: periodic evaluation on held-out seeds, the best model kept, early stopping."""
+"""Training callbacks: held-out evaluation, the best model kept, early stopping, progress, interrupts."""
 
 from __future__ import annotations
 
@@ -9,8 +9,10 @@ from typing import Any
 
 from stable_baselines3.common.callbacks import BaseCallback
 
-from agents.checkpoint import BEST_MODEL, best_vecnormalize_path
-from agents.evaluate import evaluate_policy, sb3_policy
+from agents import interrupt
+from agents.checkpoint import BEST_MODEL, best_vecnormalize_path, sb3_policy
+from agents.evaluate import evaluate_policy
+from agents.progress import Progress
 
 #: Evaluation envs are seeded far from the training seed so that no evaluation episode was trained on.
 EVAL_SEED_OFFSET = 1_000_003
@@ -85,3 +87,33 @@ class EvalSuccessCallback(BaseCallback):
             return True
         self._last_eval = self.model.num_timesteps
         return not self.evaluate()["success_rate"] >= self.success_threshold
+
+
+class ProgressCallback(BaseCallback):
+    """SB3 callback drawing `Progress` (instead of SB3's rich bar, which the JAX agents do not have)."""
+
+    def __init__(self, total: int, desc: str) -> None:
+        super().__init__()
+        self.total, self.desc = total, desc
+        self.progress: Progress | None = None
+
+    def _on_training_start(self) -> None:
+        self.progress = Progress(self.total, int(self.model.num_timesteps), self.desc)
+
+    def _on_step(self) -> bool:
+        self.progress.update_to(int(self.model.num_timesteps))
+        return True
+
+    def close(self, steps: int, finished: bool = True) -> None:
+        """Close the bar (training may also end by an interrupt, after which SB3 calls no callback)."""
+        if self.progress is not None:
+            self.progress.close(steps, finished)
+            self.progress = None
+
+
+class InterruptCallback(BaseCallback):
+    """Stop `learn` at the next env step once SIGINT/SIGTERM came (`agents.interrupt`); the caller saves."""
+
+    def _on_step(self) -> bool:
+        interrupt.progress(unsaved=True)  # from now on an interrupt must write a checkpoint first
+        return interrupt.requested() is None

@@ -13,11 +13,15 @@ from __future__ import annotations
 
 import pickle
 import re
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 
+#: A deterministic policy: a batch of flat observations (n, obs_dim) to actions (n, 4).
+Policy = Callable[[np.ndarray], np.ndarray]
 CHECKPOINT_PREFIX = "model"
 BEST_MODEL = "best_model.zip"
 _STEPS = re.compile(rf"{CHECKPOINT_PREFIX}_(\d+)_steps\.zip$")
@@ -84,9 +88,17 @@ def load_settings(run_dir: Path) -> dict[str, Any]:
     if not cfg_path.exists():
         raise ValueError(f"run folder {str(run_dir)!r} has no config.yaml")
     try:
-        return yaml.safe_load(cfg_path.read_text())
+        settings = yaml.safe_load(cfg_path.read_text())
     except yaml.YAMLError as e:
-        raise ValueError(f"{cfg_path} is not valid YAML: {e}") from None
+        raise ValueError(f"{cfg_path} is not valid YAML: {' '.join(str(e).split())}") from None
+    for section, key in (("env", "id"), ("agent", "name")):
+        if (
+            not isinstance(settings, dict)
+            or not isinstance(settings.get(section), dict)
+            or key not in settings[section]
+        ):
+            raise ValueError(f"{cfg_path} is not a run configuration: it has no {section}.{key}")
+    return settings
 
 
 def load_normalizer(path: Path) -> Any | None:  # noqa: ANN401
@@ -100,9 +112,20 @@ def load_normalizer(path: Path) -> Any | None:  # noqa: ANN401
         raise ValueError(f"normaliser statistics {str(path)!r} could not be loaded ({type(e).__name__}: {e})") from None
 
 
+def sb3_policy(model: Any, normalizer: Any | None = None) -> Policy:  # noqa: ANN401
+    """Deterministic policy of an SB3 model; `normalizer` is the run's (possibly unpickled) VecNormalize."""
+
+    def policy(obs: np.ndarray) -> np.ndarray:
+        if normalizer is not None:
+            obs = normalizer.normalize_obs(obs)
+        action, _ = model.predict(obs, deterministic=True)
+        return action
+
+    return policy
+
+
 def load_run_policy(run_dir: str | None, checkpoint: str | None = None) -> tuple[Any, dict[str, Any]]:  # noqa: ANN401
     """A deterministic policy and the run's settings, from a run folder or a checkpoint file."""
-    from agents.evaluate import sb3_policy
     from agents.factory import load_algorithm
 
     ckpt, folder = resolve_checkpoint(checkpoint or run_dir)  # type: ignore[arg-type]

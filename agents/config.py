@@ -15,6 +15,8 @@ SB3_AGENTS = ("ppo", "sac", "td3")
 JAX_AGENTS = ("ppo_jax", "apg")
 LR_SCHEDULES = ("constant", "linear")
 ACTIVATIONS = ("tanh", "relu", "elu", "silu")
+#: Summary values a sweep can optimise (`objective`).
+OBJECTIVES = ("success_rate", "mean_return")
 
 
 @dataclasses.dataclass
@@ -105,6 +107,7 @@ class TrainSettings:
         checkpoint_every: env steps between checkpoints.
         resume: run folder or checkpoint file to continue from; its step count carries on.
         record: record evaluation rollouts with rerun into the run folder.
+        objective: summary value `train.py` returns to Hydra's sweepers (optuna maximises it).
         torch_threads: threads for PyTorch (0 = PyTorch's default). One by default: the networks
             are small, and PyTorch's worker threads spinning against JAX's thread pool made SB3's
             PPO updates 35x slower on 2 cores (540 vs 18,900 env steps/s measured).
@@ -121,8 +124,11 @@ class TrainSettings:
     resume: str | None = None
     record: bool = True
     torch_threads: int = 1
+    objective: str = "success_rate"
 
     def __post_init__(self) -> None:
+        if self.objective not in OBJECTIVES:
+            raise ValueError(f"objective={self.objective!r} is unknown; expected one of {OBJECTIVES}")
         for name in ("eval_every", "eval_episodes", "checkpoint_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -135,10 +141,15 @@ class TrainSettings:
 
 
 def register_configs() -> None:
-    """Register the schemas with Hydra's ConfigStore (train.yaml lists `train_schema` first)."""
+    """Register the schemas with Hydra's ConfigStore.
+
+    train.yaml lists `train_schema` first; the env and agent configs extend `/env_schema` and
+    `/agent_schema`.
+    """
     from hydra.core.config_store import ConfigStore
 
     cs = ConfigStore.instance()
     cs.store(name="train_schema", node=TrainSettings)
-    cs.store(group="env", name="env_schema", node=EnvSettings)
-    cs.store(group="agent", name="agent_schema", node=AgentSettings)
+    # Outside the env and agent groups, so that `env=env_schema` is neither listed nor selectable.
+    cs.store(name="env_schema", node=EnvSettings)
+    cs.store(name="agent_schema", node=AgentSettings)

@@ -4,14 +4,12 @@ from __future__ import annotations
 
 import json
 import sys
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
+from agents.checkpoint import Policy, load_run_policy
 from agents.vec_env import make_sb3_vec_env
-
-Policy = Callable[[np.ndarray], np.ndarray]
 
 
 def evaluate_policy(
@@ -53,22 +51,8 @@ def evaluate_policy(
     }
 
 
-def sb3_policy(model: Any, normalizer: Any | None = None) -> Policy:  # noqa: ANN401
-    """Deterministic policy of an SB3 model; `normalizer` is the run's (possibly unpickled) VecNormalize."""
-
-    def policy(obs: np.ndarray) -> np.ndarray:
-        if normalizer is not None:
-            obs = normalizer.normalize_obs(obs)
-        action, _ = model.predict(obs, deterministic=True)
-        return action
-
-    return policy
-
-
 def main(argv: list[str]) -> int:
     """CLI: `run_dir=PATH [checkpoint=FILE] [episodes=N] [seed=S]`."""
-    from agents.checkpoint import load_run_policy
-
     args = dict(a.split("=", 1) for a in argv if "=" in a)
     bad = [a for a in argv if "=" not in a] + sorted(set(args) - {"run_dir", "checkpoint", "episodes", "seed"})
     if bad or not ({"run_dir", "checkpoint"} & set(args)):

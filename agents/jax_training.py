@@ -16,16 +16,18 @@ from typing import Any
 
 import gymnasium
 import jax
-from tqdm.auto import tqdm
 
 import crazyflow_envs  # noqa: F401  (registers the env ids)
+from agents import interrupt
 from agents.apg import APGConfig, make_apg
-from agents.checkpoint import CHECKPOINT_PREFIX, resolve_checkpoint
+from agents.checkpoint import CHECKPOINT_PREFIX
 from agents.config import TrainSettings
 from agents.device_eval import make_device_evaluator
 from agents.jax_policy import load_learner_state, read_policy, save_policy
 from agents.plots import plot_learning_curve
 from agents.ppo_jax import PPOConfig, make_ppo
+from agents.progress import Progress
+from agents.runs import resume_point
 
 #: Same offset as `agents.callbacks.EVAL_SEED_OFFSET` (not imported: that module pulls in SB3's callbacks).
 EVAL_SEED_OFFSET = 1_000_003
@@ -106,61 +108,94 @@ class _Run:
         (self.run_dir / "evaluations.json").write_text(json.dumps(self.history, indent=1))
         return entry
 
+    def close(self) -> None:
+        """Wait for the evaluation warm-up thread: no thread may still be compiling when the process exits."""
+        self._warmup.join()
+
     def save(self, state: Any, path: Path, env_steps: int) -> None:  # noqa: ANN401
         """Write a checkpoint: the deterministic policy, and the learner state to resume from."""
         save_policy(path, self.spec, *self.learner.actor_params(state), extra={"env_steps": int(env_steps)},
                     learner_state=state)  # fmt: skip
 
 
+def _loop(
+    settings: TrainSettings,
+    run: _Run,
+    iteration: Any,
+    default_sim: Any,
+    state: Any,
+    steps: int,  # noqa: ANN401
+    bar: Progress,
+) -> tuple[int, Any, float | None, float]:  # noqa: ANN401
+    """Iterate until the budget, the success threshold or an interrupt.
+
+    Returns:
+        (env steps, learner state, time to the end of the first iteration [s], time in later ones [s]).
+
+    """
+    per_iter, total = run.learner.steps_per_iteration, settings.agent.total_timesteps
+    last_eval, last_ckpt, first_iter_s = steps, steps, None
+    train_s = 0.0  # time in iterations after the first (which includes compiling)
+    while steps < total and interrupt.requested() is None:
+        t_iter = time.perf_counter()
+        state, metrics = iteration(state, default_sim)
+        metrics = jax.device_get(metrics)
+        steps += per_iter
+        interrupt.progress(unsaved=True)
+        if first_iter_s is None:
+            first_iter_s = time.perf_counter() - run.t0
+        else:
+            train_s += time.perf_counter() - t_iter
+        postfix = {"reward": f"{metrics['mean_reward']:.3f}", "train_success": f"{metrics['train_success']:.2f}"}
+        if steps - last_ckpt >= settings.checkpoint_every:
+            last_ckpt = steps
+            run.save(state, run.run_dir / "checkpoints" / f"{CHECKPOINT_PREFIX}_{steps}_steps.zip", steps)
+        if steps - last_eval >= settings.eval_every or steps >= total:
+            last_eval = steps
+            entry = run.evaluate(state, steps)
+            postfix["eval_success"] = f"{entry['success_rate']:.3f}"
+            if entry["success_rate"] >= settings.success_threshold:
+                bar.update_to(steps, **postfix)
+                break
+        bar.update_to(steps, **postfix)
+    return steps, state, first_iter_s, train_s
+
+
 def train_jax(settings: TrainSettings, run_dir: Path) -> dict[str, Any]:
     """Train `agent=ppo_jax` or `agent=apg`, evaluating and checkpointing; returns the summary (also summary.json)."""
     run_dir = Path(run_dir)
-    resume_ckpt = resolve_checkpoint(settings.resume)[0] if settings.resume else None  # fail before any compile
+    resume_ckpt, previous = resume_point(settings.resume) if settings.resume else (None, None)  # before any compile
     learner, env = make_learner(settings)
+    interrupt.check(0)
     state = jax.jit(learner.init)(jax.random.key(settings.seed), env.state)
     steps, history = 0, []
     if resume_ckpt is not None:
         # The whole learner state, envs included: the run continues as if it had never stopped.
         state = load_learner_state(resume_ckpt, like=state)
         steps = int(read_policy(resume_ckpt)[3].get("env_steps", 0))
-        previous = resume_ckpt.parent.parent if resume_ckpt.parent.name == "checkpoints" else resume_ckpt.parent
-        path = previous / "evaluations.json"
-        history = [h for h in json.loads(path.read_text()) if h["env_steps"] <= steps] if path.exists() else []
+    interrupt.progress(unsaved=False, steps=steps)
+    if previous is not None and (previous / "evaluations.json").exists():
+        history = [h for h in json.loads((previous / "evaluations.json").read_text()) if h["env_steps"] <= steps]
     obs_dim = int(sum(s.shape[0] for s in env.single_observation_space.spaces.values()))
     run = _Run(settings, run_dir, learner, obs_dim, state, history)
     iteration = jax.jit(learner.iteration)
     default_sim = env.sim.default_data
-    per_iter, total = learner.steps_per_iteration, settings.agent.total_timesteps
-    last_eval, last_ckpt, first_iter_s, start_steps = steps, steps, None, steps
-    bar = tqdm(total=total, initial=steps, unit="step", unit_scale=True, desc=settings.agent.name, mininterval=1.0)
-    train_s = 0.0  # time in iterations after the first (which includes compiling)
-    while steps < total:
-        t_iter = time.perf_counter()
-        state, metrics = iteration(state, default_sim)
-        metrics = jax.device_get(metrics)
-        steps += per_iter
-        if first_iter_s is None:
-            first_iter_s = time.perf_counter() - run.t0
-        else:
-            train_s += time.perf_counter() - t_iter
-        bar.update(per_iter)
-        postfix = {"reward": f"{metrics['mean_reward']:.3f}", "train_success": f"{metrics['train_success']:.2f}"}
-        if steps - last_ckpt >= settings.checkpoint_every:
-            last_ckpt = steps
-            run.save(state, run_dir / "checkpoints" / f"{CHECKPOINT_PREFIX}_{steps}_steps.zip", steps)
-        if steps - last_eval >= settings.eval_every or steps >= total:
-            last_eval = steps
-            entry = run.evaluate(state, steps)
-            postfix["eval_success"] = f"{entry['success_rate']:.3f}"
-            if entry["success_rate"] >= settings.success_threshold:
-                bar.set_postfix(postfix)
-                break
-        bar.set_postfix(postfix)
-    bar.close()
+    per_iter, start_steps = learner.steps_per_iteration, steps
+    bar = Progress(settings.agent.total_timesteps, steps, settings.agent.name)
+    try:
+        steps, state, first_iter_s, train_s = _loop(settings, run, iteration, default_sim, state, steps, bar)
+    finally:
+        bar.close(steps, finished=interrupt.requested() is None)
+        run.close()
     # The final state is also the newest checkpoint, so `latest_checkpoint` (which prefers
-    # checkpoints/ over model.zip) loads the policy that the summary reports.
-    if last_ckpt != steps:
-        run.save(state, run_dir / "checkpoints" / f"{CHECKPOINT_PREFIX}_{steps}_steps.zip", steps)
+    # checkpoints/ over model.zip) loads the policy that the summary reports; after an interrupt
+    # it is what `resume=` continues from.
+    newest = run_dir / "checkpoints" / f"{CHECKPOINT_PREFIX}_{steps}_steps.zip"
+    if not newest.exists():
+        run.save(state, newest, steps)
+    if interrupt.requested() is not None:
+        env.close()
+        interrupt.check(steps)
     run.save(state, run_dir / "model.zip", steps)
     env.close()
     wall = time.perf_counter() - run.t0

@@ -12,11 +12,13 @@ from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
-from agents.callbacks import EvalSuccessCallback
-from agents.checkpoint import CHECKPOINT_PREFIX, replay_buffer_path, resolve_checkpoint, vecnormalize_path
+from agents import interrupt
+from agents.callbacks import EvalSuccessCallback, InterruptCallback, ProgressCallback
+from agents.checkpoint import CHECKPOINT_PREFIX, replay_buffer_path, vecnormalize_path
 from agents.config import TrainSettings
 from agents.factory import ALGORITHMS, check_algorithm_kwargs, load_algorithm, make_algorithm
 from agents.plots import plot_learning_curve
+from agents.runs import resume_point
 from agents.swarm_vec_env import SWARM_ENV_NAME, SwarmEvalCallback, make_swarm_sb3_vec_env
 from agents.vec_env import make_sb3_vec_env
 
@@ -45,14 +47,23 @@ class _Checkpoints(CheckpointCallback):
     """SB3's checkpoints; of the replay buffers (off-policy agents) only the newest is kept."""
 
     def _on_step(self) -> bool:
-        saved = self.n_calls % self.save_freq == 0
-        result = super()._on_step()
-        if saved and self.save_replay_buffer:
+        if self.n_calls % self.save_freq == 0:
+            self.save_now()
+        return True
+
+    def save_now(self) -> None:
+        """Write a checkpoint of the model at its current step count (periodically, and on an interrupt)."""
+        Path(self.save_path).mkdir(parents=True, exist_ok=True)
+        self.num_timesteps = self.model.num_timesteps  # the checkpoint's name (an interrupt may come between steps)
+        self.model.save(self._checkpoint_path(extension="zip"))
+        if self.save_replay_buffer and getattr(self.model, "replay_buffer", None) is not None:
             newest = Path(self._checkpoint_path("replay_buffer_", extension="pkl"))
+            self.model.save_replay_buffer(str(newest))
             for old in Path(self.save_path).glob(f"{CHECKPOINT_PREFIX}_replay_buffer_*_steps.pkl"):
                 if old != newest:
                     old.unlink()
-        return result
+        if self.save_vecnormalize and self.model.get_vec_normalize_env() is not None:
+            self.model.get_vec_normalize_env().save(self._checkpoint_path("vecnormalize_", extension="pkl"))
 
 
 def _restore_replay_buffer(model: Any, checkpoint: Path) -> int:  # noqa: ANN401
@@ -79,20 +90,22 @@ def train_sb3(settings: TrainSettings, run_dir: Path) -> dict[str, Any]:
     if settings.torch_threads:
         torch.set_num_threads(settings.torch_threads)
     t0 = time.perf_counter()
-    resume_ckpt, history = None, []
-    if settings.resume:
-        resume_ckpt, resume_dir = resolve_checkpoint(settings.resume)
-        history = [h for h in _previous_history(resume_dir)]
+    resume_ckpt, resume_dir = resume_point(settings.resume) if settings.resume else (None, None)
+    history = _previous_history(resume_dir) if resume_dir is not None else []
+    interrupt.check(0)
     env = _make_env(settings, vecnormalize_path(resume_ckpt) if resume_ckpt else None)
+    interrupt.check(0)  # building the env compiled its step: a Ctrl-C then stops here
     off_policy = issubclass(ALGORITHMS[settings.agent.name], OffPolicyAlgorithm)
     restored = None
     if resume_ckpt is not None:
         model = load_algorithm(settings.agent.name, str(resume_ckpt), env=env)
         model.tensorboard_log = str(run_dir / "tb")
-        history = [h for h in history if h["env_steps"] <= model.num_timesteps]
         restored = _restore_replay_buffer(model, resume_ckpt) if off_policy else None
     else:
         model = make_algorithm(settings.agent, env, settings.seed, tensorboard_log=str(run_dir / "tb"))
+    history = [h for h in history if h["env_steps"] <= model.num_timesteps]
+    interrupt.progress(unsaved=False, steps=model.num_timesteps)
+    interrupt.check(model.num_timesteps)
 
     evaluator_cls = SwarmEvalCallback if settings.env.name == SWARM_ENV_NAME else EvalSuccessCallback
     evaluator = evaluator_cls(
@@ -107,14 +120,22 @@ def train_sb3(settings: TrainSettings, run_dir: Path) -> dict[str, Any]:
         save_replay_buffer=off_policy,
     )
     remaining = settings.agent.total_timesteps - model.num_timesteps
+    progress = ProgressCallback(settings.agent.total_timesteps, settings.agent.name)
     if remaining > 0:
-        model.learn(
-            total_timesteps=remaining,
-            callback=CallbackList([evaluator, checkpoints]),
-            progress_bar=True,
-            reset_num_timesteps=resume_ckpt is None,
-            tb_log_name="run",
-        )
+        try:
+            model.learn(
+                total_timesteps=remaining,
+                callback=CallbackList([progress, InterruptCallback(), evaluator, checkpoints]),
+                reset_num_timesteps=resume_ckpt is None,
+                tb_log_name="run",
+            )
+        finally:
+            progress.close(model.num_timesteps, finished=interrupt.requested() is None)
+        if interrupt.requested() is not None:
+            checkpoints.save_now()  # what the next `resume=` continues from
+            model.logger.close()
+            env.close()
+            interrupt.check(model.num_timesteps)
     if not evaluator.history or evaluator.history[-1]["env_steps"] != model.num_timesteps:
         evaluator.evaluate()
     model.save(run_dir / "model.zip")

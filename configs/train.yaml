@@ -7,6 +7,7 @@ defaults:
   - agent: ppo
   - _self_
   - optional recipe: ${env}_${agent}   # tuned per task and algorithm (configs/recipe/); wins over the values below
+  - override hydra/job_logging: none   # no train.log; library log lines (JAX's backend probing) stay quiet
 
 seed: 0
 eval_every: 100000
@@ -17,11 +18,14 @@ resume: null
 record: true
 torch_threads: 1   # PyTorch threads; more fight JAX for the cores (see agents/config.py)
 
+objective: success_rate   # what train.py returns to a sweeper (hydra/sweeper=optuna maximises it)
+
 hydra:
-  run:
-    dir: runs/${env.name}-${agent.name}/${now:%Y%m%d-%H%M%S}
+  run:   # the suffix is per process: two runs started in the same second get two folders
+    dir: runs/${env.name}-${agent.name}/${now:%Y%m%d-%H%M%S}-${run_suffix:}
   sweep:
-    dir: runs/multirun/${now:%Y%m%d-%H%M%S}
-    subdir: ${env.name}-${agent.name}-seed${seed}
+    dir: runs/multirun/${now:%Y%m%d-%H%M%S}-${run_suffix:}
+    subdir: ${hydra.job.num}-${env.name}-${agent.name}-seed${seed}   # the job number: trials never share a folder
   job:
     chdir: false
+  output_subdir: null   # the run folder holds the run's own files only (config.yaml is the resolved config)

@@ -1,6 +1,6 @@
 # Analytic policy gradient (agents/apg.py): jax.grad through `horizon` env steps of the sim per update.
 defaults:
-  - agent_schema
+  - /agent_schema@_here_
 name: apg
 total_timesteps: 5000000
 learning_rate: 0.003

@@ -1,5 +1,5 @@
 defaults:
-  - agent_schema
+  - /agent_schema@_here_
 name: ppo
 total_timesteps: 3000000
 learning_rate: 0.001

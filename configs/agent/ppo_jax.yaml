@@ -1,6 +1,6 @@
 # JAX-native PPO (agents/ppo_jax.py): the SB3 ReachPos recipe, rollout + GAE + updates in one jitted function.
 defaults:
-  - agent_schema
+  - /agent_schema@_here_
 name: ppo_jax
 total_timesteps: 3000000
 learning_rate: 0.001

@@ -1,5 +1,5 @@
 defaults:
-  - agent_schema
+  - /agent_schema@_here_
 name: td3
 total_timesteps: 1000000
 learning_rate: 0.0003

@@ -1,5 +1,5 @@
 defaults:
-  - env_schema
+  - /env_schema@_here_
 name: landing
 id: DroneLanding-v0
 num_envs: 256

@@ -1,5 +1,5 @@
 defaults:
-  - env_schema
+  - /env_schema@_here_
 name: reach_pos
 id: DroneReachPos-v0
 num_envs: 256

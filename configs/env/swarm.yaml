@@ -2,7 +2,7 @@
 # one SB3 entry (agents/swarm_vec_env.py). num_envs counts worlds; the batch has num_envs * n_drones entries.
 # python train.py env=swarm
 defaults:
-  - env_schema
+  - /env_schema@_here_
 name: swarm
 id: DroneSwarm-v0
 num_envs: 64

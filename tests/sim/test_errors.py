@@ -134,8 +134,14 @@ def test_data_from_another_sim_is_refused_before_any_step():
 @pytest.mark.parametrize(
     "change, match",
     [
-        (lambda d: d.replace(states=d.states.replace(pos=d.states.pos[..., :2])), r"sim.data.states.pos must have shape \(2, 1, 3\)"),
-        (lambda d: d.replace(states=d.states.replace(vel=d.states.vel.astype(np.int32))), r"sim.data.states.vel .*dtype float32.*int32"),
+        (
+            lambda d: d.replace(states=d.states.replace(pos=d.states.pos[..., :2])),
+            r"sim.data.states.pos must have shape \(2, 1, 3\)",
+        ),
+        (
+            lambda d: d.replace(states=d.states.replace(vel=d.states.vel.astype(np.int32))),
+            r"sim.data.states.vel .*dtype float32.*int32",
+        ),
         (lambda d: d.replace(states=d.states.replace(crashed=np.zeros((2, 1), bool))), r"states.crashed unexpected"),
         (lambda d: d.states, r"structure of the sim's data"),
     ],

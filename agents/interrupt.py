@@ -31,6 +31,8 @@ _run_dir: str | None = None
 _handled = False  # the main thread reached a safe point and is ending the run itself
 _reported = threading.Lock()
 _done = False
+#: Whether a progress bar is drawing on stderr (the watcher then starts its line on a fresh one).
+bar_open = False
 
 
 class Interrupted(Exception):  # noqa: N818 - not an error: the run stopped on request
@@ -111,6 +113,8 @@ def report(steps: int) -> None:
         if _done:
             return
         _done = True
+        if bar_open:
+            print(file=sys.stderr)
         if _run_dir is None:
             print("interrupted before the run started; nothing was saved", file=sys.stderr, flush=True)
         else:

@@ -6,6 +6,8 @@ from typing import Any
 
 from tqdm.auto import tqdm
 
+from agents import interrupt
+
 
 class Progress:
     """A tqdm bar over env steps from `initial` to `total`.
@@ -18,6 +20,7 @@ class Progress:
     def __init__(self, total: int, initial: int, desc: str) -> None:
         self.bar = tqdm(total=total, initial=initial, unit="step", unit_scale=True, desc=desc, mininterval=1.0,
                         dynamic_ncols=True)  # fmt: skip
+        interrupt.bar_open = True
 
     def update_to(self, steps: int, **postfix: Any) -> None:  # noqa: ANN401
         """Show `steps` env steps done (never more than the total) and `postfix` values."""
@@ -32,3 +35,4 @@ class Progress:
         self.bar.n = min(steps, self.bar.total)
         self.bar.refresh()
         self.bar.close()
+        interrupt.bar_open = False

@@ -52,11 +52,15 @@ def discard(run_dir: Path) -> None:
 
 
 def remove_if_empty(path: Path) -> None:
-    """Remove a folder Hydra created that no run uses (e.g. the new one of a resumed run)."""
-    try:
-        path.rmdir()
-    except OSError:
-        pass
+    """Remove a folder Hydra created that no run uses (e.g. the new one of a resumed run), and its parent if empty.
+
+    The parent is `runs/<env>-<agent>` with the default pattern.
+    """
+    for folder in (path, path.parent):
+        try:
+            folder.rmdir()
+        except OSError:
+            return
 
 
 def resume_point(path: str) -> tuple[Path | None, Path]:

@@ -121,6 +121,8 @@ def one_line(e: BaseException) -> str:
         options = [ln.strip() for ln in lines if ln.startswith("\t") and "=" not in ln]  # Hydra's "Available options"
         if options:
             text += f" (available: {', '.join(options)})"
+        if getattr(e, "override", None):  # Hydra's OverrideParseException
+            text = f"cannot parse {e.override!r}: {text}"
         if text and text not in parts:
             parts.append(text)
         e = e.__cause__

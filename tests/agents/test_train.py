@@ -113,14 +113,17 @@ def test_tiny_training_run_end_to_end_then_resume(tmp_path):
     assert list((run1 / "tb").rglob("events.out.tfevents*"))
     assert list((run1 / "checkpoints").glob("model_*_steps.zip"))
 
-    # Resume continues the step count instead of starting over.
-    run2 = tmp_path / "run2"
-    proc = _train(run2, "agent.total_timesteps=1024", f"resume={run1}")
+    # Resume continues the step count in the same folder instead of starting over.
+    first_evaluations = json.loads((run1 / "evaluations.json").read_text())
+    proc = _train(tmp_path / "unused", "agent.total_timesteps=1024", f"resume={run1}")
     assert proc.returncode == 0, proc.stderr[-2000:]
+    assert not (tmp_path / "unused").exists()
+    run2 = run1
     resumed = json.loads((run2 / "summary.json").read_text())
-    assert resumed["env_steps"] >= 1024 and resumed["resumed_from"]
-    steps = [h["env_steps"] for h in json.loads((run2 / "evaluations.json").read_text())]
-    assert steps == sorted(steps) and steps[0] <= summary["env_steps"]
+    assert resumed["env_steps"] >= 1024 and resumed["resumed_from"] == str(run1 / "model.zip")
+    evaluations = json.loads((run2 / "evaluations.json").read_text())
+    steps = [h["env_steps"] for h in evaluations]
+    assert steps == sorted(steps) and evaluations[: len(first_evaluations)] == first_evaluations  # appended
 
     # Save/load round trip: the loaded policy acts exactly like the saved one.
     from agents.checkpoint import load_run_policy
@@ -159,7 +162,7 @@ def test_off_policy_resume_restores_the_replay_buffer(tmp_path):
     assert (run1 / "replay_buffer.pkl").exists()
     proc = _train(run2, "agent.total_timesteps=1024", f"resume={run1}", agent=sac)
     assert proc.returncode == 0, proc.stderr[-2000:]
-    assert json.loads((run2 / "summary.json").read_text())["replay_buffer_restored"] == 768
+    assert json.loads((run1 / "summary.json").read_text())["replay_buffer_restored"] == 768
 
 
 @pytest.mark.parametrize(
@@ -173,9 +176,9 @@ def test_off_policy_resume_restores_the_replay_buffer(tmp_path):
 )
 def test_bad_input_gives_one_clear_line(tmp_path, overrides, message):
     proc = _train(tmp_path / "bad", *overrides)
-    assert proc.returncode != 0
-    assert message in proc.stderr
-    assert "Traceback" not in proc.stderr
+    assert proc.returncode == 2
+    assert message in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "bad").exists()
 
 
 def test_corrupt_checkpoint_gives_clear_error(tmp_path):

@@ -18,6 +18,7 @@ from agents.checkpoint import CHECKPOINT_PREFIX, replay_buffer_path, vecnormaliz
 from agents.config import TrainSettings
 from agents.factory import ALGORITHMS, check_algorithm_kwargs, load_algorithm, make_algorithm
 from agents.plots import plot_learning_curve
+from agents.replay import load_replay_buffer, save_replay_buffer
 from agents.runs import resume_point
 from agents.swarm_vec_env import SWARM_ENV_NAME, SwarmEvalCallback, make_swarm_sb3_vec_env
 from agents.vec_env import make_sb3_vec_env
@@ -58,7 +59,7 @@ class _Checkpoints(CheckpointCallback):
         self.model.save(self._checkpoint_path(extension="zip"))
         if self.save_replay_buffer and getattr(self.model, "replay_buffer", None) is not None:
             newest = Path(self._checkpoint_path("replay_buffer_", extension="pkl"))
-            self.model.save_replay_buffer(str(newest))
+            save_replay_buffer(self.model, newest)
             for old in Path(self.save_path).glob(f"{CHECKPOINT_PREFIX}_replay_buffer_*_steps.pkl"):
                 if old != newest:
                     old.unlink()
@@ -73,10 +74,9 @@ def _restore_replay_buffer(model: Any, checkpoint: Path) -> int:  # noqa: ANN401
         print(f"warning: no replay buffer {path.name} next to {checkpoint}; the buffer starts empty", flush=True)
         return 0
     try:
-        model.load_replay_buffer(str(path))
+        return load_replay_buffer(model, path)
     except Exception as e:  # a truncated pickle raises any of several errors
         raise ValueError(f"replay buffer {str(path)!r} could not be loaded ({type(e).__name__}: {e})") from None
-    return int(model.replay_buffer.size() * model.replay_buffer.n_envs)  # size() counts steps of all envs
 
 
 def _previous_history(run_dir: Path) -> list[dict[str, Any]]:
@@ -140,7 +140,7 @@ def train_sb3(settings: TrainSettings, run_dir: Path) -> dict[str, Any]:
         evaluator.evaluate()
     model.save(run_dir / "model.zip")
     if off_policy:
-        model.save_replay_buffer(str(replay_buffer_path(run_dir / "model.zip")))
+        save_replay_buffer(model, replay_buffer_path(run_dir / "model.zip"))
     if isinstance(env, VecNormalize):
         env.save(str(run_dir / "vecnormalize.pkl"))
     env.close()

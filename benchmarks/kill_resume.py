@@ -37,7 +37,7 @@ def main() -> None:
     ns = ap.parse_args()
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     with tempfile.TemporaryDirectory() as tmp:
-        run1, run2 = Path(tmp) / "run1", Path(tmp) / "run2"
+        run1 = Path(tmp) / "run1"
         every = f"checkpoint_every={ns.checkpoint_every}"
         cmd = [sys.executable, str(ROOT / "train.py"), f"hydra.run.dir={run1}", every, "agent.total_timesteps=10000000",
                *TINY]  # fmt: skip
@@ -50,11 +50,11 @@ def main() -> None:
         proc.wait()
         saved = checkpoints(run1)
         target = saved[-1] + 2 * ns.checkpoint_every
-        resume = [sys.executable, str(ROOT / "train.py"), f"hydra.run.dir={run2}", f"resume={run1}",
-                  f"checkpoint_every={ns.checkpoint_every}", f"agent.total_timesteps={target}", *TINY]  # fmt: skip
+        # The resumed run continues in run1 itself (the saved config, with a larger budget).
+        resume = [sys.executable, str(ROOT / "train.py"), f"resume={run1}", f"agent.total_timesteps={target}"]
         out = subprocess.run(resume, env=env, capture_output=True, text=True, cwd=ROOT, timeout=900)
-        summary = json.loads((run2 / "summary.json").read_text()) if out.returncode == 0 else {}
-        resumed_ckpts = checkpoints(run2)
+        summary = json.loads((run1 / "summary.json").read_text()) if out.returncode == 0 else {}
+        resumed_ckpts = [n for n in checkpoints(run1) if n > saved[-1]]
         print(json.dumps({
             "bench": "kill_resume",
             "checkpoint_every": ns.checkpoint_every,

@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import gc
-import hashlib
 import os
-import platform
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -13,23 +11,10 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import jax  # noqa: E402
 import pytest  # noqa: E402
 
-
-def _host_key() -> str:
-    """A name for this CPU and JAX version: the cache's subdirectory.
-
-    XLA:CPU executables compiled on a host with other CPU features load with only a warning that
-    they may crash (SIGILL), so each host gets its own entries.
-    """
-    try:
-        with open("/proc/cpuinfo") as f:
-            flags = next((line for line in f if line.startswith("flags")), "")
-    except OSError:
-        flags = platform.processor()
-    return hashlib.sha1(f"{platform.machine()} {flags} {jax.__version__}".encode()).hexdigest()[:12]
-
+from agents.jax_cache import host_key  # noqa: E402
 
 _ROOT = Path(os.environ.get("JAX_CACHE_DIR", Path(__file__).resolve().parent.parent / ".jax_cache"))
-_CACHE = _ROOT / _host_key()
+_CACHE = _ROOT / host_key()  # the key train.py's default cache uses too
 jax.config.update("jax_compilation_cache_dir", str(_CACHE))
 # Subprocesses (train.py runs, the sharding checks) read the same cache through the environment.
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(_CACHE))

@@ -7,7 +7,7 @@ net_arch: [256, 256]
 activation: relu
 log_std_init: -1.0
 kwargs:
-  buffer_size: 1000000
+  buffer_size: 1000000   # transitions; 156 B each for ReachPos (agents/replay.py): 156 MB in memory, saved by what it holds
   batch_size: 1024
   gamma: 0.99
   tau: 0.005

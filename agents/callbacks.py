@@ -10,17 +10,12 @@ from typing import Any
 from stable_baselines3.common.callbacks import BaseCallback
 
 from agents import interrupt
-from agents.checkpoint import BEST_MODEL, best_vecnormalize_path, sb3_policy
+from agents.checkpoint import BEST_MODEL, best_vecnormalize_path, evaluation_score, sb3_policy
 from agents.evaluate import evaluate_policy
 from agents.progress import Progress
 
 #: Evaluation envs are seeded far from the training seed so that no evaluation episode was trained on.
 EVAL_SEED_OFFSET = 1_000_003
-
-
-def _score(entry: dict[str, Any]) -> tuple[float, float]:
-    """Evaluations are ranked by success rate, ties by mean return."""
-    return entry["success_rate"], entry["mean_return"]
 
 
 class EvalSuccessCallback(BaseCallback):
@@ -68,10 +63,10 @@ class EvalSuccessCallback(BaseCallback):
         result = self.run_evaluation(sb3_policy(self.model, normalizer))
         entry = result | {"env_steps": int(self.model.num_timesteps),
                           "wall_s": self._wall_offset + time.perf_counter() - self._t0}  # fmt: skip
-        best = max((_score(e) for e in self.history), default=None)
+        best = max((evaluation_score(e) for e in self.history), default=None)
         self.history.append(entry)
         self.history_path.write_text(json.dumps(self.history, indent=1))
-        if best is None or _score(entry) > best:
+        if best is None or evaluation_score(entry) > best:
             run_dir = self.history_path.parent
             self.model.save(run_dir / BEST_MODEL)
             if normalizer is not None:

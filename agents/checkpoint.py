@@ -2,7 +2,8 @@
 
 RUN/config.yaml                   resolved configuration
 RUN/model.zip, vecnormalize.pkl   final model and observation statistics
-RUN/best_model.zip, best_vecnormalize.pkl   the model of the best evaluation (SB3 agents)
+RUN/best_model.zip, best_vecnormalize.pkl   the model of the best evaluation (the JAX agents keep
+    their observation statistics inside each model file)
 RUN/replay_buffer.pkl, checkpoints/model_replay_buffer_<N>_steps.pkl   SAC/TD3 replay buffers
     (the final one, and the newest checkpoint's only: each holds up to buffer_size transitions)
 RUN/checkpoints/model_<N>_steps.zip, model_vecnormalize_<N>_steps.pkl
@@ -41,6 +42,11 @@ def latest_checkpoint(run_dir: Path) -> Path | None:
         key=lambda t: t[0],
     )
     return ckpts[-1][1] if ckpts else None
+
+
+def evaluation_score(entry: dict[str, Any]) -> tuple[float, float]:
+    """Evaluations are ranked by success rate, ties by mean return (the best one is `BEST_MODEL`)."""
+    return entry["success_rate"], entry["mean_return"]
 
 
 def best_vecnormalize_path(model_path: Path) -> Path:

@@ -20,7 +20,7 @@ import jax
 import crazyflow_envs  # noqa: F401  (registers the env ids)
 from agents import interrupt
 from agents.apg import APGConfig, make_apg
-from agents.checkpoint import CHECKPOINT_PREFIX
+from agents.checkpoint import BEST_MODEL, CHECKPOINT_PREFIX, evaluation_score
 from agents.config import TrainSettings
 from agents.device_eval import make_device_evaluator
 from agents.jax_policy import load_learner_state, read_policy, save_policy
@@ -28,6 +28,7 @@ from agents.plots import plot_learning_curve
 from agents.ppo_jax import PPOConfig, make_ppo
 from agents.progress import Progress
 from agents.runs import resume_point
+from agents.tb import RUN_LOG, ScalarWriter
 
 #: Same offset as `agents.callbacks.EVAL_SEED_OFFSET` (not imported: that module pulls in SB3's callbacks).
 EVAL_SEED_OFFSET = 1_000_003
@@ -84,6 +85,7 @@ class _Run:
         # XLA releases the GIL, so on a multi-core machine the first evaluation no longer waits.
         self._warmup = threading.Thread(target=self._warm_up_evaluation, args=(state,), daemon=True)
         self._warmup.start()
+        self.tb = ScalarWriter(run_dir / "tb" / RUN_LOG)
 
     def _warm_up_evaluation(self, state: Any) -> None:  # noqa: ANN401
         s = self.settings
@@ -103,14 +105,19 @@ class _Run:
             raise self._warmup_error
         result = self._evaluator(*self.learner.actor_params(state))
         entry = result | {"env_steps": int(env_steps), "wall_s": self._wall_offset + time.perf_counter() - self.t0}
+        best = max((evaluation_score(e) for e in self.history), default=None)
         self.history.append(entry)
-        self.eval_s += time.perf_counter() - t0
         (self.run_dir / "evaluations.json").write_text(json.dumps(self.history, indent=1))
+        if best is None or evaluation_score(entry) > best:
+            self.save(state, self.run_dir / BEST_MODEL, env_steps)
+        self.tb.add(env_steps, {f"eval/{k}": entry[k] for k in ("success_rate", "mean_return") if k in entry})
+        self.eval_s += time.perf_counter() - t0
         return entry
 
     def close(self) -> None:
-        """Wait for the evaluation warm-up thread: no thread may still be compiling when the process exits."""
+        """Wait for the evaluation warm-up (no thread may be compiling when the process exits); close the log."""
         self._warmup.join()
+        self.tb.close()
 
     def save(self, state: Any, path: Path, env_steps: int) -> None:  # noqa: ANN401
         """Write a checkpoint: the deterministic policy, and the learner state to resume from."""
@@ -147,6 +154,9 @@ def _loop(
         else:
             train_s += time.perf_counter() - t_iter
         postfix = {"reward": f"{metrics['mean_reward']:.3f}", "train_success": f"{metrics['train_success']:.2f}"}
+        run.tb.add(
+            steps, {"rollout/mean_reward": metrics["mean_reward"], "rollout/train_success": metrics["train_success"]}
+        )
         if steps - last_ckpt >= settings.checkpoint_every:
             last_ckpt = steps
             run.save(state, run.run_dir / "checkpoints" / f"{CHECKPOINT_PREFIX}_{steps}_steps.zip", steps)

@@ -218,8 +218,9 @@ def test_train_py_writes_the_sb3_run_layout(tmp_path, agent, extra):
     summary = json.loads((run / "summary.json").read_text())
     assert {"success_rate", "mean_return", "env_steps", "wall_s", "seed", "env", "agent"} <= set(summary)
     assert summary["agent"] == agent and summary["env_steps"] >= 512
-    for name in ("model.zip", "config.yaml", "learning_curve.png", "evaluations.json"):
+    for name in ("model.zip", "best_model.zip", "config.yaml", "learning_curve.png", "evaluations.json"):
         assert (run / name).exists(), name
+    assert list((run / "tb").rglob("events.out.tfevents*"))  # the same TensorBoard layout as SB3's
     assert len(json.loads((run / "evaluations.json").read_text())) >= 2
     ckpts = sorted((run / "checkpoints").glob("model_*_steps.zip"), key=lambda p: int(p.stem.split("_")[1]))
     assert ckpts and ckpts[-1].name == f"model_{summary['env_steps']}_steps.zip"  # the newest is the final policy

@@ -8,32 +8,22 @@ and one line saying how to resume; `resume=RUN` continues RUN in place.
 
 from __future__ import annotations
 
+import logging
 import os
 import secrets
 import sys
+from pathlib import Path
 
-from agents import interrupt
+import hydra
+import yaml
+from hydra.core.hydra_config import HydraConfig
+from hydra.errors import HydraException
+from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
 
-interrupt.install()  # first: a Ctrl-C during the imports below must not become a traceback
-
-from agents.jax_cache import configure_compilation_cache  # noqa: E402
-
-configure_compilation_cache()  # before JAX is imported
-_FULL_ERRORS = bool(os.environ.get("HYDRA_FULL_ERROR"))
-os.environ["HYDRA_FULL_ERROR"] = "1"  # Hydra raises its errors (below: one line) instead of printing them
-
-import logging  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-import hydra  # noqa: E402
-import yaml  # noqa: E402
-from hydra.core.hydra_config import HydraConfig  # noqa: E402
-from hydra.errors import HydraException  # noqa: E402
-from omegaconf import DictConfig, OmegaConf  # noqa: E402
-from omegaconf.errors import OmegaConfBaseException  # noqa: E402
-
-from agents import runs  # noqa: E402
-from agents.config import JAX_AGENTS, TrainSettings, register_configs  # noqa: E402
+from agents import interrupt, runs
+from agents.config import JAX_AGENTS, TrainSettings, register_configs
+from agents.jax_cache import configure_compilation_cache
 
 register_configs()
 # Hydra logs at INFO; JAX's backend probing ("Unable to initialize backend 'tpu'") is no news to a user.
@@ -130,10 +120,16 @@ def one_line(e: BaseException) -> str:
 
 
 if __name__ == "__main__":
+    # Only for the command line (tests import this module): JAX, PyTorch and SB3 are imported
+    # later, in `_train`, so a Ctrl-C while they load is already handled.
+    interrupt.install()
+    configure_compilation_cache()  # before JAX is imported
+    full_errors = bool(os.environ.get("HYDRA_FULL_ERROR"))
+    os.environ["HYDRA_FULL_ERROR"] = "1"  # Hydra raises its errors (below: one line) instead of printing them
     try:
         main()
     except (HydraException, OmegaConfBaseException) as e:  # unknown keys or groups, bad types, bad syntax
-        if _FULL_ERRORS:
+        if full_errors:
             raise
         print(f"error: {one_line(e)}", file=sys.stderr)
         sys.exit(2)

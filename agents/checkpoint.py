@@ -2,7 +2,8 @@
 
 RUN/config.yaml                   resolved configuration
 RUN/model.zip, vecnormalize.pkl   final model and observation statistics
-RUN/best_model.zip, best_vecnormalize.pkl   the model of the best evaluation (SB3 agents)
+RUN/best_model.zip, best_vecnormalize.pkl   the model of the best evaluation (the JAX agents keep
+    their observation statistics inside each model file)
 RUN/replay_buffer.pkl, checkpoints/model_replay_buffer_<N>_steps.pkl   SAC/TD3 replay buffers
     (the final one, and the newest checkpoint's only: each holds up to buffer_size transitions)
 RUN/checkpoints/model_<N>_steps.zip, model_vecnormalize_<N>_steps.pkl
@@ -13,11 +14,15 @@ from __future__ import annotations
 
 import pickle
 import re
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 
+#: A deterministic policy: a batch of flat observations (n, obs_dim) to actions (n, 4).
+Policy = Callable[[np.ndarray], np.ndarray]
 CHECKPOINT_PREFIX = "model"
 BEST_MODEL = "best_model.zip"
 _STEPS = re.compile(rf"{CHECKPOINT_PREFIX}_(\d+)_steps\.zip$")
@@ -37,6 +42,11 @@ def latest_checkpoint(run_dir: Path) -> Path | None:
         key=lambda t: t[0],
     )
     return ckpts[-1][1] if ckpts else None
+
+
+def evaluation_score(entry: dict[str, Any]) -> tuple[float, float]:
+    """Evaluations are ranked by success rate, ties by mean return (the best one is `BEST_MODEL`)."""
+    return entry["success_rate"], entry["mean_return"]
 
 
 def best_vecnormalize_path(model_path: Path) -> Path:
@@ -84,9 +94,17 @@ def load_settings(run_dir: Path) -> dict[str, Any]:
     if not cfg_path.exists():
         raise ValueError(f"run folder {str(run_dir)!r} has no config.yaml")
     try:
-        return yaml.safe_load(cfg_path.read_text())
+        settings = yaml.safe_load(cfg_path.read_text())
     except yaml.YAMLError as e:
-        raise ValueError(f"{cfg_path} is not valid YAML: {e}") from None
+        raise ValueError(f"{cfg_path} is not valid YAML: {' '.join(str(e).split())}") from None
+    for section, key in (("env", "id"), ("agent", "name")):
+        if (
+            not isinstance(settings, dict)
+            or not isinstance(settings.get(section), dict)
+            or key not in settings[section]
+        ):
+            raise ValueError(f"{cfg_path} is not a run configuration: it has no {section}.{key}")
+    return settings
 
 
 def load_normalizer(path: Path) -> Any | None:  # noqa: ANN401
@@ -100,9 +118,20 @@ def load_normalizer(path: Path) -> Any | None:  # noqa: ANN401
         raise ValueError(f"normaliser statistics {str(path)!r} could not be loaded ({type(e).__name__}: {e})") from None
 
 
+def sb3_policy(model: Any, normalizer: Any | None = None) -> Policy:  # noqa: ANN401
+    """Deterministic policy of an SB3 model; `normalizer` is the run's (possibly unpickled) VecNormalize."""
+
+    def policy(obs: np.ndarray) -> np.ndarray:
+        if normalizer is not None:
+            obs = normalizer.normalize_obs(obs)
+        action, _ = model.predict(obs, deterministic=True)
+        return action
+
+    return policy
+
+
 def load_run_policy(run_dir: str | None, checkpoint: str | None = None) -> tuple[Any, dict[str, Any]]:  # noqa: ANN401
     """A deterministic policy and the run's settings, from a run folder or a checkpoint file."""
-    from agents.evaluate import sb3_policy
     from agents.factory import load_algorithm
 
     ckpt, folder = resolve_checkpoint(checkpoint or run_dir)  # type: ignore[arg-type]

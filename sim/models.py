@@ -25,7 +25,7 @@ import jax.numpy as jnp
 
 from sim import dynamics as dyn
 from sim.config import ROTOR_LEVEL_CONTROLS, ConfigError, Control, Dynamics
-from sim.params import SimParams
+from sim.params import SimParams, rpm_for_thrust
 
 
 def weight(params: SimParams) -> jax.Array:
@@ -36,6 +36,21 @@ def weight(params: SimParams) -> jax.Array:
 def _fitted_hover_thrust(params: SimParams) -> jax.Array:
     """The fitted models' thrust command whose modelled thrust offset + gain * cmd is the weight."""
     return (weight(params) - params.thrust_offset) / params.thrust_gain
+
+
+def _hover_rpm(params: SimParams) -> jax.Array:
+    """Rotor speeds that carry the weight, (..., 4) [RPM]: first principles' rotor state in hover."""
+    return jnp.broadcast_to(rpm_for_thrust(params.thrust_coef, weight(params) / 4), params.mass.shape[:-1] + (4,))
+
+
+def _hover_thrust_state(params: SimParams) -> jax.Array:
+    """so_rpy_rotor*'s rotor state in hover: the lagged collective thrust [N] in every entry."""
+    return jnp.broadcast_to(_fitted_hover_thrust(params), params.mass.shape[:-1] + (4,))
+
+
+def _no_rotor_state(params: SimParams) -> jax.Array:
+    """so_rpy keeps no rotor state (its derivative is zero)."""
+    return jnp.zeros(params.mass.shape[:-1] + (4,), params.mass.dtype)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,6 +66,8 @@ class DynamicsModel:
             collective thrust N] (state and attitude control).
         params: the model table of `drones.toml` its parameters come from (a built-in model's name).
         hover_thrust: `params -> (..., 1)` collective thrust command that balances gravity [N].
+        hover_rotor_state: `params -> (..., 4)` the `rotor_vel` state of a drone in hover (rotor
+            speeds, or a lagged thrust): what a start in the air begins with.
         lanes: its per-component form for the fused kernel; None: `deriv.lanes` (or, for a built-in
             model, its function in `sim/soa.py`).
     """
@@ -60,6 +77,7 @@ class DynamicsModel:
     command: Control
     params: str
     hover_thrust: Callable[[SimParams], jax.Array] = weight
+    hover_rotor_state: Callable[[SimParams], jax.Array] = _hover_rpm
     lanes: Callable | None = None
 
     def __post_init__(self) -> None:
@@ -126,10 +144,17 @@ def used_stages(control: Control, dynamics: Dynamics | str) -> tuple[Control, ..
 
 for _model in (
     DynamicsModel("first_principles", dyn.first_principles, Control.rotor_vel, "first_principles"),
-    DynamicsModel("so_rpy", dyn.so_rpy, Control.attitude, "so_rpy", _fitted_hover_thrust),
-    DynamicsModel("so_rpy_rotor", dyn.so_rpy_rotor, Control.attitude, "so_rpy_rotor", _fitted_hover_thrust),
+    DynamicsModel("so_rpy", dyn.so_rpy, Control.attitude, "so_rpy", _fitted_hover_thrust, _no_rotor_state),
     DynamicsModel(
-        "so_rpy_rotor_drag", dyn.so_rpy_rotor_drag, Control.attitude, "so_rpy_rotor_drag", _fitted_hover_thrust
+        "so_rpy_rotor", dyn.so_rpy_rotor, Control.attitude, "so_rpy_rotor", _fitted_hover_thrust, _hover_thrust_state
     ),
+    DynamicsModel(
+        "so_rpy_rotor_drag",
+        dyn.so_rpy_rotor_drag,
+        Control.attitude,
+        "so_rpy_rotor_drag",
+        _fitted_hover_thrust,
+        _hover_thrust_state,
+    ),  # fmt: skip
 ):
     _MODELS[_model.name] = _model

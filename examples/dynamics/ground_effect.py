@@ -25,8 +25,7 @@ from sim import lanes as ln
 from sim.lanes import Vec, on_arrays
 from sim.models import DynamicsModel, register_dynamics
 from sim.params import SimParams
-from sim.rotation import quat_to_matrix
-from sim.soa import first_principles, rotor_thrusts
+from sim.soa import first_principles, quat_to_matrix, rotor_thrusts
 from sim.state import SimState, SimStateDeriv
 
 PROP_RADIUS = 0.0225  # Crazyflie 2.x propeller radius [m] (45 mm propellers)
@@ -39,7 +38,7 @@ def ground_effect(s: SimState, rotor_cmd: Vec, p: SimParams) -> SimStateDeriv:
     z = jnp.maximum(s.pos[2], PROP_RADIUS)
     ratio = PROP_RADIUS / (4.0 * z)
     extra = (1.0 / (1.0 - ratio * ratio) - 1.0) * ln.vsum(rotor_thrusts(p, s.rotor_vel)) / p.mass[0]
-    z_body = ln.column(quat_to_matrix.lanes(s.quat), 2)
+    z_body = ln.column(quat_to_matrix(s.quat), 2)
     return d.replace(acc=ln.axpy(d.acc, extra, z_body))
 
 

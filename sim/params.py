@@ -127,7 +127,7 @@ def derive_params(params: SimParams) -> SimParams:
     return params
 
 
-_FIELD_SOURCES = {  # SimParams field -> key in drones.toml
+FIELD_SOURCES = {  # SimParams field -> key in drones.toml (public: sim.sysid and sim.drone_file use it)
     "mass": "mass",
     "J": "inertia",
     "thrust_min": "thrust_min",
@@ -152,7 +152,13 @@ def make_params(
     drone: str, dynamics: Dynamics | str, n_worlds: int, n_drones: int, device: jax.Device | None = None
 ) -> SimParams:
     """Nominal parameters of `drone` under `dynamics`, tiled to shape (n_worlds, n_drones, ...)."""
-    raw = drone_model_params(drone, dynamics)
+    return params_from_table(drone_model_params(drone, dynamics), n_worlds, n_drones, device)
+
+
+def params_from_table(
+    raw: dict[str, Any], n_worlds: int, n_drones: int, device: jax.Device | None = None
+) -> SimParams:
+    """`SimParams` from a merged parameter table (`drone_model_params`, or a drone file), tiled."""
     dtype = jnp.zeros(()).dtype  # float32, or float64 when x64 is enabled
 
     def tile(value: Any) -> jax.Array:  # noqa: ANN401
@@ -160,7 +166,22 @@ def make_params(
         arr = np.broadcast_to(arr, (n_worlds, n_drones, *arr.shape))
         return jax.device_put(jnp.asarray(arr, dtype=dtype), device)
 
-    fields = {name: tile(raw[key]) for name, key in _FIELD_SOURCES.items() if key in raw}
+    fields = {name: tile(raw[key]) for name, key in FIELD_SOURCES.items() if key in raw}
     fields["gravity"] = tile(gravity())
     fields["J_inv"] = fields["J"]  # replaced by derive_params
     return derive_params(SimParams(**fields))
+
+
+def params_to_table(params: SimParams, world: int = 0, drone: int = 0) -> dict[str, Any]:
+    """The parameter table (drones.toml keys, plain floats and lists) of one drone of `params`.
+
+    The inverse of `params_from_table` for the base fields; derived fields (J_inv, rpm limits,
+    gravity) are left out, as in drones.toml.
+    """
+    table = {}
+    for name, key in FIELD_SOURCES.items():
+        value = getattr(params, name)
+        if value is not None:
+            arr = np.asarray(value[world, drone], dtype=np.float64)
+            table[key] = float(arr[0]) if arr.shape == (1,) else arr.tolist()
+    return table

@@ -1,0 +1,270 @@
+"""Fit a dynamics model's parameters to a flight log by gradient descent through the simulator.
+
+The log is cut into short windows. Each window's rollout starts from the logged state, so errors
+cannot grow over the whole flight (multiple shooting): the loss is a sum of short, well
+conditioned pieces, all rolled out in one batched call of the sim's step (one world per window).
+Models with a state the log does not hold (rotor speeds, the so_rpy_rotor* thrust lag) run a
+warm-up first: the body state is pinned to the log sample by sample while that hidden state
+follows the logged commands, so it has forgotten its guess when the scored part begins.
+
+Parameters are fitted as log-scale factors on their starting values (Adam, `optax`), so every
+entry keeps its sign and an entry that is zero at the start stays zero (the model's structure,
+e.g. the off-diagonal drag terms, is kept); `thrust_offset`, zero for every shipped drone, is
+fitted additively in units of the hover thrust. Mass, inertia, arm length and the thrust limits
+come from the starting model: weigh and measure them, the log cannot separate them from the
+coefficients.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from sim.config import Control, Dynamics
+from sim.drone_file import DroneFile
+from sim.params import FIELD_SOURCES, SimParams, derive_params, params_from_table, params_to_table
+from sim.rotation import quat_multiply
+from sim.sim import Sim
+from sim.state import SimData, stage_command
+from sim.sysid.log import FlightLog
+
+#: SimParams fields fitted per model.
+FIT_FIELDS = {
+    Dynamics.so_rpy: ("thrust_gain", "thrust_offset", "rpy_coef", "rpy_rate_coef", "rpy_cmd_coef"),
+    Dynamics.so_rpy_rotor: (
+        "thrust_gain", "thrust_offset", "thrust_lag_coef", "rpy_coef", "rpy_rate_coef", "rpy_cmd_coef",
+    ),
+    Dynamics.so_rpy_rotor_drag: (
+        "thrust_gain", "thrust_offset", "thrust_lag_coef", "drag_matrix", "rpy_coef", "rpy_rate_coef", "rpy_cmd_coef",
+    ),
+    Dynamics.first_principles: ("thrust_coef", "torque_coef", "rotor_dyn_rise", "rotor_dyn_fall", "drag_matrix"),
+}  # fmt: skip
+#: Fields fitted additively, in units of the hover thrust (the others as log-scale factors).
+ADDITIVE_FIELDS = ("thrust_offset",)
+
+
+@dataclasses.dataclass(frozen=True)
+class FitConfig:
+    """Settings of `fit`; the defaults suit 100 to 500 Hz Crazyflie logs."""
+
+    horizon: float = 0.3  # length of the scored part of each window [s]
+    warmup: float = 0.5  # pinned warm-up before it, for models with rotor or thrust state [s]
+    stride: float = 0.15  # time between window starts [s]
+    held_out: float = 0.25  # fraction of the log, at its end, kept out of the fit for validation
+    sim_freq: int = 500  # sim step rate of the model [Hz]; a multiple of the log rate
+    iterations: int = 300  # Adam steps
+    learning_rate: float = 0.03  # Adam step size on the log-scale factors, cosine-decayed
+    pos_scale: float = 0.01  # position error worth one unit of loss [m]
+    vel_scale: float = 0.05  # velocity error worth one unit of loss [m/s]
+    att_scale: float = 0.02  # attitude error worth one unit of loss [rad]
+
+
+@dataclasses.dataclass(frozen=True)
+class Windows:
+    """Log windows in the layout the batched rollout takes: one world per window."""
+
+    pos: jax.Array  # (S, B + H + 1, 3) logged positions [m]
+    quat: jax.Array  # (S, B + H + 1, 4)
+    vel: jax.Array  # (S, B + H + 1, 3)
+    ang_vel: jax.Array  # (S, B + H + 1, 3)
+    cmd: jax.Array  # (S, B + H, 4)
+    warmup: int  # B, pinned samples
+    horizon: int  # H, scored samples
+
+
+@dataclasses.dataclass(frozen=True)
+class PredictionError:
+    """Open-loop prediction error over the scored part of the windows (RMS over samples)."""
+
+    pos: float  # [m]
+    vel: float  # [m/s]
+    att: float  # [deg]
+    pos_final: float  # RMS position error at the end of the window [m]
+    n_windows: int
+
+
+@dataclasses.dataclass(frozen=True)
+class FitResult:
+    """What `fit` found."""
+
+    drone: DroneFile  # the fitted model, ready for `sim.drone_file.write_drone_file`
+    initial: dict  # starting values of the fitted fields (drones.toml keys)
+    fitted: dict  # fitted values of the same fields
+    train_error: tuple[PredictionError, PredictionError]  # (starting model, fitted model)
+    held_out_error: tuple[PredictionError, PredictionError]  # (starting model, fitted model)
+    loss: np.ndarray  # (iterations,) training loss
+    seconds: float  # wall time of the fit, compilation included [s]
+
+
+def make_windows(log: FlightLog, start: int, stop: int, warmup: int, horizon: int, stride: int) -> Windows:
+    """Windows whose scored part starts in samples [start, stop) and ends before `stop`."""
+    first = max(start, warmup)
+    starts = np.arange(first, stop - horizon, stride)
+    if len(starts) == 0:
+        raise ValueError(
+            f"the log part [{start}, {stop}) of {len(log)} samples is too short for one window of "
+            f"{warmup} + {horizon} samples; fly longer or shorten the horizon"
+        )
+    idx = starts[:, None] + np.arange(-warmup, horizon + 1)[None, :]
+    f32 = jnp.zeros(()).dtype
+
+    def take(a: np.ndarray, index: np.ndarray) -> jax.Array:
+        return jnp.asarray(a[index], f32)
+
+    return Windows(
+        pos=take(log.pos, idx), quat=take(log.quat, idx), vel=take(log.vel, idx), ang_vel=take(log.ang_vel, idx),
+        cmd=take(log.cmd, idx[:, :-1]), warmup=warmup, horizon=horizon,
+    )  # fmt: skip
+
+
+def model_sim(base: str, dynamics: Dynamics, n_worlds: int, sim_freq: int) -> Sim:
+    """The sim the fit rolls out: the model's own input as the command, no floor clip."""
+    control = Control.rotor_vel if dynamics == Dynamics.first_principles else Control.attitude
+    sim = Sim(n_worlds=n_worlds, drone=base, dynamics=dynamics, control=control, freq=sim_freq,
+              attitude_freq=sim_freq, devices=1)  # fmt: skip
+    del sim.step_pipeline["clip_floor"]  # a log may start on the ground; the clip would zero gradients
+    sim.build_step_fn()
+    return sim
+
+
+def rollout(step, data: SimData, params: SimParams, win: Windows, n_sub: int, control: Control) -> tuple:  # noqa: ANN001
+    """Predicted (pos, quat, vel), each (S, H, ...), after each scored sample of `win`."""
+    s = data.states
+    cmd0 = win.cmd[:, 0]
+    if control == Control.rotor_vel:
+        rotor0 = cmd0  # rotors spinning at the first command; the warm-up corrects the guess
+    elif params.thrust_lag_coef is not None:
+        rotor0 = jnp.broadcast_to(cmd0[:, 3:4], cmd0.shape)
+    else:
+        rotor0 = jnp.zeros_like(cmd0)
+    data = data.replace(params=params, states=s.replace(rotor_vel=rotor0[:, None]))
+
+    def body(d: SimData, k: jax.Array) -> tuple[SimData, tuple]:
+        pin = k <= win.warmup  # pin the body to the log through the warm-up and at the scored start
+
+        def pinned(logged: jax.Array, own: jax.Array) -> jax.Array:
+            return jnp.where(pin, logged[:, k][:, None], own)
+
+        st = d.states
+        st = st.replace(
+            pos=pinned(win.pos, st.pos), quat=pinned(win.quat, st.quat), vel=pinned(win.vel, st.vel),
+            ang_vel=pinned(win.ang_vel, st.ang_vel),
+        )  # fmt: skip
+        d = step(stage_command(d.replace(states=st), win.cmd[:, k][:, None], control), n_sub)
+        return d, (d.states.pos[:, 0], d.states.quat[:, 0], d.states.vel[:, 0])
+
+    _, (pos, quat, vel) = jax.lax.scan(body, data, jnp.arange(win.warmup + win.horizon))
+    scored = slice(win.warmup, None)
+    return tuple(jnp.swapaxes(a[scored], 0, 1) for a in (pos, quat, vel))
+
+
+def errors(pred: tuple, win: Windows) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Per-sample errors (S, H): position [m], velocity [m/s], attitude angle [rad]."""
+    pos, quat, vel = pred
+    target = slice(win.warmup + 1, None)
+    pos_err = jnp.linalg.norm(pos - win.pos[:, target], axis=-1)
+    vel_err = jnp.linalg.norm(vel - win.vel[:, target], axis=-1)
+    q_log = win.quat[:, target]
+    conj = q_log * jnp.array([-1.0, -1.0, -1.0, 1.0], q_log.dtype)
+    dq = quat_multiply(conj, quat)
+    att_err = 2.0 * jnp.arctan2(jnp.linalg.norm(dq[..., :3], axis=-1), jnp.abs(dq[..., 3]))
+    return pos_err, vel_err, att_err
+
+
+def _summary(err: tuple[jax.Array, ...]) -> PredictionError:
+    pos, vel, att = (np.asarray(e, np.float64) for e in err)
+    rms = lambda a: float(np.sqrt(np.mean(a * a)))
+    return PredictionError(pos=rms(pos), vel=rms(vel), att=float(np.degrees(rms(att))),
+                           pos_final=rms(pos[:, -1]), n_windows=pos.shape[0])  # fmt: skip
+
+
+def fit(log: FlightLog, start: DroneFile, config: FitConfig | None = None, verbose: bool = False) -> FitResult:
+    """Fit the `FIT_FIELDS` of `start.dynamics` to `log`, starting from the model `start`.
+
+    Needs `optax` (the `train` extra). The last `config.held_out` of the log is not fitted on;
+    the prediction error there is the validation figure.
+    """
+    import optax
+
+    cfg = config or FitConfig()
+    t0 = time.perf_counter()
+    dynamics, fields = start.dynamics, FIT_FIELDS[start.dynamics]
+    n_sub = cfg.sim_freq / log.rate
+    if abs(n_sub - round(n_sub)) > 1e-3 or round(n_sub) < 1:
+        raise ValueError(f"sim_freq={cfg.sim_freq} Hz must be a multiple of the log rate {log.rate:.3f} Hz")
+    n_sub = round(n_sub)
+    has_hidden = dynamics != Dynamics.so_rpy  # rotor speeds or the thrust lag
+    warmup = round(cfg.warmup * log.rate) if has_hidden else 0
+    horizon, stride = max(1, round(cfg.horizon * log.rate)), max(1, round(cfg.stride * log.rate))
+    split = round(len(log) * (1.0 - cfg.held_out))
+    train = make_windows(log, 0, split, warmup, horizon, stride)
+    test = make_windows(log, split, len(log), warmup, horizon, stride)
+
+    base = params_from_table(start.table, 1, 1)
+    hover = float(base.mass[0, 0, 0]) * float(-base.gravity[0, 0, 2])
+    control = Control.rotor_vel if dynamics == Dynamics.first_principles else Control.attitude
+
+    def params_of(theta: dict[str, jax.Array]) -> SimParams:
+        changes = {}
+        for name, t in theta.items():
+            nominal = getattr(base, name)
+            changes[name] = nominal + hover * t if name in ADDITIVE_FIELDS else nominal * jnp.exp(t)
+        return derive_params(base.replace(**changes))
+
+    def make_predict(win: Windows):  # noqa: ANN202
+        sim = model_sim(start.base, dynamics, win.pos.shape[0], cfg.sim_freq)
+        step, data = sim.build_step_fn(), sim.data
+        n = win.pos.shape[0]
+
+        def predict(theta: dict[str, jax.Array]) -> tuple[jax.Array, ...]:
+            params = jax.tree.map(lambda a: jnp.broadcast_to(a, (n, *a.shape[1:])), params_of(theta))
+            return errors(rollout(step, data, params, win, n_sub, control), win)
+
+        return predict
+
+    predict_train, predict_test = make_predict(train), make_predict(test)
+
+    def loss_fn(theta: dict[str, jax.Array]) -> jax.Array:
+        pos, vel, att = predict_train(theta)
+        return jnp.mean((pos / cfg.pos_scale) ** 2 + (vel / cfg.vel_scale) ** 2 + (att / cfg.att_scale) ** 2)
+
+    theta = {name: jnp.zeros_like(getattr(base, name)) for name in fields}
+    opt = optax.adam(optax.cosine_decay_schedule(cfg.learning_rate, max(cfg.iterations, 1), alpha=0.01))
+    opt_state = opt.init(theta)
+
+    @jax.jit
+    def update(theta: dict, opt_state: optax.OptState) -> tuple:
+        value, grad = jax.value_and_grad(loss_fn)(theta)
+        updates, opt_state = opt.update(grad, opt_state, theta)
+        return optax.apply_updates(theta, updates), opt_state, value
+
+    theta0 = theta
+    history = []
+    for i in range(cfg.iterations):
+        theta, opt_state, value = update(theta, opt_state)
+        history.append(float(value))
+        if not np.isfinite(history[-1]):
+            raise FloatingPointError(f"the fit diverged at iteration {i} (loss {history[-1]}); lower learning_rate")
+        if verbose and (i % 50 == 0 or i == cfg.iterations - 1):
+            print(f"iteration {i:4d}: loss {history[-1]:.5g}")
+
+    evaluate = jax.jit(lambda th: (predict_train(th), predict_test(th)))
+    (tr0, te0), (tr1, te1) = evaluate(theta0), evaluate(theta)
+    keys = _table_keys(fields)
+    initial, fitted_all = params_to_table(params_of(theta0)), params_to_table(params_of(theta))
+    fitted_table = start.table | {k: fitted_all[k] for k in keys}
+    drone = dataclasses.replace(start, table=fitted_table)
+    return FitResult(
+        drone=drone, initial={k: initial[k] for k in keys}, fitted={k: fitted_all[k] for k in keys},
+        train_error=(_summary(tr0), _summary(tr1)), held_out_error=(_summary(te0), _summary(te1)),
+        loss=np.asarray(history), seconds=time.perf_counter() - t0,
+    )  # fmt: skip
+
+
+def _table_keys(fields: tuple[str, ...]) -> list[str]:
+    """drones.toml keys of SimParams fields."""
+    return [FIELD_SOURCES[f] for f in fields]

@@ -1,0 +1,130 @@
+"""System identification: log schema, drone files, and fits that recover known parameters."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sim.drone_file import load_drone_file, make_sim, shipped_drone, write_drone_file
+from sim.params import make_params
+from sim.sysid import FitConfig, fit, load_log, make_log, save_log
+from sim.sysid.log import body_rates_from_quat
+from sim.sysid.synthetic import SensorNoise, fly, perturb, recovery_errors
+
+
+def _log(n: int = 50, rate: float = 100.0):
+    t = np.arange(n) / rate
+    quat = np.zeros((n, 4))
+    quat[:, 2], quat[:, 3] = np.sin(0.25 * t), np.cos(0.25 * t)  # yawing at 0.5 rad/s
+    return make_log(time=t, pos=np.ones((n, 3)), quat=quat, vel=np.zeros((n, 3)), cmd=np.ones((n, 4)))
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("suffix", [".npz", ".csv"])
+def test_log_round_trip(tmp_path, suffix):
+    log = _log()
+    back = load_log(save_log(tmp_path / f"log{suffix}", log))
+    for key in ("time", "pos", "quat", "vel", "cmd", "ang_vel"):
+        np.testing.assert_allclose(getattr(back, key), getattr(log, key), rtol=1e-6, atol=1e-9)
+
+
+@pytest.mark.unit
+def test_body_rates_estimated_from_quaternions():
+    np.testing.assert_allclose(_log().ang_vel, np.tile([0.0, 0.0, 0.5], (50, 1)), atol=1e-6)
+    t = np.arange(4) * 0.01
+    flipped = _log(4).quat * np.array([[1], [-1], [1], [-1]])  # q and -q are the same attitude
+    np.testing.assert_allclose(body_rates_from_quat(flipped, t), np.tile([0.0, 0.0, 0.5], (4, 1)), atol=1e-6)
+
+
+@pytest.mark.unit
+def test_bad_logs_name_the_field(tmp_path):
+    log = _log()
+    with pytest.raises(ValueError, match="'pos' must have shape"):
+        make_log(time=log.time, pos=log.pos[:, :2], quat=log.quat, vel=log.vel, cmd=log.cmd)
+    with pytest.raises(ValueError, match="'time' must increase by a constant step"):
+        make_log(time=log.time**2, pos=log.pos, quat=log.quat, vel=log.vel, cmd=log.cmd)
+    with pytest.raises(ValueError, match="'vel' holds NaN"):
+        make_log(time=log.time, pos=log.pos, quat=log.quat, vel=log.vel * np.nan, cmd=log.cmd)
+    with pytest.raises(ValueError, match="'quat' must hold unit quaternions"):
+        make_log(time=log.time, pos=log.pos, quat=2 * log.quat, vel=log.vel, cmd=log.cmd)
+    np.savez(tmp_path / "partial.npz", time=log.time, pos=log.pos)
+    with pytest.raises(ValueError, match=r"lacks the field\(s\) \['quat', 'vel', 'cmd'\]"):
+        load_log(tmp_path / "partial.npz")
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("dynamics", ["so_rpy", "first_principles"])
+def test_drone_file_round_trip_gives_the_shipped_params(tmp_path, dynamics):
+    path = write_drone_file(tmp_path / "d.toml", shipped_drone("cf2x_L250", dynamics, name="copy"), "a copy")
+    drone = load_drone_file(path)
+    assert (drone.name, drone.base, drone.dynamics.value) == ("copy", "cf2x_L250", dynamics)
+    sim = make_sim(path, n_worlds=2)
+    for a, b in zip(jax_leaves(sim.data.params), jax_leaves(make_params("cf2x_L250", dynamics, 2, 1)), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-6)
+    with pytest.raises(TypeError, match="'dynamics' from the drone file"):
+        make_sim(path, dynamics="so_rpy")
+
+
+def jax_leaves(tree):
+    import jax
+
+    return [np.asarray(x) for x in jax.tree.leaves(tree)]
+
+
+@pytest.mark.unit
+def test_bad_drone_files_raise(tmp_path):
+    (tmp_path / "two.toml").write_text('[drone.a]\nbase = "cf2x_L250"\n[drone.b]\nbase = "cf2x_L250"\n')
+    with pytest.raises(ValueError, match=r"exactly one \[drone.<name>\]"):
+        load_drone_file(tmp_path / "two.toml")
+    (tmp_path / "base.toml").write_text('[drone.a]\nbase = "nope"\n[drone.a.so_rpy]\nthrust_gain = 1.0\n')
+    with pytest.raises(ValueError, match="base: drone='nope' is unknown"):
+        load_drone_file(tmp_path / "base.toml")
+    with pytest.raises(ValueError, match="does not exist"):
+        load_drone_file(tmp_path / "missing.toml")
+
+
+def _replay(sim, log, start: int, n: int) -> np.ndarray:
+    """Positions (n, 3) of `sim` fed the logged attitude commands from the logged state at `start`."""
+    s = sim.data.states
+    states = s.replace(
+        pos=s.pos.at[0, 0].set(log.pos[start]),
+        quat=s.quat.at[0, 0].set(log.quat[start]),
+        vel=s.vel.at[0, 0].set(log.vel[start]),
+        ang_vel=s.ang_vel.at[0, 0].set(log.ang_vel[start]),
+    )
+    sim.data = sim.data.replace(states=states)
+    out = []
+    for k in range(start, start + n):
+        sim.attitude_control(log.cmd[k].reshape(1, 1, 4))
+        sim.step(sim.freq // 100)
+        out.append(np.asarray(sim.data.states.pos[0, 0]))
+    return np.array(out)
+
+
+@pytest.mark.integration
+def test_so_rpy_fit_predicts_held_out_flight_and_its_file_flies_it(tmp_path):
+    start = shipped_drone("cf2x_L250", "so_rpy", name="fit")
+    truth = perturb(start, seed=1)
+    log = fly(truth, duration=10.0, log_freq=100, seed=2)
+    result = fit(log, start, FitConfig(iterations=100, learning_rate=0.05, stride=0.3))
+    (te0, te1) = result.held_out_error
+    assert te1.att < te0.att / 3 and te1.pos_final < te0.pos_final / 2
+    assert result.loss[-1] < result.loss[0] / 10
+    # The fitted file, flown by a plain Sim from a held-out state, follows the log; the start model does not.
+    path = write_drone_file(tmp_path / "fit.toml", result.drone)
+    kwargs = dict(control="attitude", attitude_freq=500)
+    k0, n = int(0.8 * len(log)), 50
+    clean = fly(truth, duration=10.0, log_freq=100, seed=2, noise=SensorNoise(0.0, 0.0, 0.0, 0.0))
+    fitted = _replay(make_sim(path, **kwargs), clean, k0, n)
+    nominal = _replay(make_sim(start, **kwargs), clean, k0, n)
+    fitted_err = np.abs(fitted[-1] - clean.pos[k0 + n]).max()
+    assert fitted_err < 0.01
+    assert fitted_err < np.abs(nominal[-1] - clean.pos[k0 + n]).max() / 2
+
+
+@pytest.mark.slow
+def test_so_rpy_fit_recovers_parameters_within_2_percent():
+    start = shipped_drone("cf2x_L250", "so_rpy")
+    truth = perturb(start, seed=1)
+    result = fit(fly(truth, duration=30.0, log_freq=100, seed=2), start, FitConfig(iterations=300))
+    assert max(recovery_errors(truth, result.fitted).values()) < 0.02

@@ -52,12 +52,13 @@ class FitConfig:
     """Settings of `fit`; the defaults suit 100 to 500 Hz Crazyflie logs."""
 
     horizon: float = 0.3  # length of the scored part of each window [s]
-    warmup: float = 0.5  # pinned warm-up before it, for models with rotor or thrust state [s]
+    warmup: float = 1.5  # pinned warm-up before it, for models with rotor or thrust state [s] (10 rotor time constants)
     stride: float = 0.15  # time between window starts [s]
     held_out: float = 0.25  # fraction of the log, at its end, kept out of the fit for validation
     sim_freq: int = 500  # sim step rate of the model [Hz]; a multiple of the log rate
-    iterations: int = 300  # Adam steps
+    iterations: int = 100  # Adam steps
     learning_rate: float = 0.03  # Adam step size on the log-scale factors, cosine-decayed
+    refine: int = 10  # Levenberg-Marquardt steps after Adam: they finish the valleys Adam crawls along
     pos_scale: float = 0.01  # position error worth one unit of loss [m]
     vel_scale: float = 0.05  # velocity error worth one unit of loss [m/s]
     att_scale: float = 0.02  # attitude error worth one unit of loss [rad]
@@ -96,7 +97,7 @@ class FitResult:
     fitted: dict  # fitted values of the same fields
     train_error: tuple[PredictionError, PredictionError]  # (starting model, fitted model)
     held_out_error: tuple[PredictionError, PredictionError]  # (starting model, fitted model)
-    loss: np.ndarray  # (iterations,) training loss
+    loss: np.ndarray  # (iterations + refine,) training loss
     seconds: float  # wall time of the fit, compilation included [s]
 
 
@@ -162,22 +163,29 @@ def rollout(step, data: SimData, params: SimParams, win: Windows, n_sub: int, co
     return tuple(jnp.swapaxes(a[scored], 0, 1) for a in (pos, quat, vel))
 
 
-def errors(pred: tuple, win: Windows) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """Per-sample errors (S, H): position [m], velocity [m/s], attitude angle [rad]."""
+def residuals(pred: tuple, win: Windows) -> jax.Array:
+    """Per-sample signed errors (S, H, 9): position [m], velocity [m/s], attitude [rad] (3 each).
+
+    The attitude part is twice the vector part of the rotation from the logged to the predicted
+    attitude: its norm is the chord 2 sin(angle / 2), the angle itself to 0.1 % below 5 deg.
+    """
     pos, quat, vel = pred
     target = slice(win.warmup + 1, None)
-    pos_err = jnp.linalg.norm(pos - win.pos[:, target], axis=-1)
-    vel_err = jnp.linalg.norm(vel - win.vel[:, target], axis=-1)
     q_log = win.quat[:, target]
-    conj = q_log * jnp.array([-1.0, -1.0, -1.0, 1.0], q_log.dtype)
-    dq = quat_multiply(conj, quat)
-    att_err = 2.0 * jnp.arctan2(jnp.linalg.norm(dq[..., :3], axis=-1), jnp.abs(dq[..., 3]))
-    return pos_err, vel_err, att_err
+    dq = quat_multiply(q_log * jnp.array([-1.0, -1.0, -1.0, 1.0], q_log.dtype), quat)
+    att = 2.0 * dq[..., :3] * jnp.sign(dq[..., 3:4])
+    return jnp.concatenate([pos - win.pos[:, target], vel - win.vel[:, target], att], axis=-1)
+
+
+def errors(res: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Squared errors (S, H) of `residuals`: position [m^2], velocity [(m/s)^2], attitude [rad^2]."""
+    sq = res * res
+    return jnp.sum(sq[..., 0:3], -1), jnp.sum(sq[..., 3:6], -1), jnp.sum(sq[..., 6:9], -1)
 
 
 def _summary(err: tuple[jax.Array, ...]) -> PredictionError:
     pos, vel, att = (np.asarray(e, np.float64) for e in err)
-    rms = lambda a: float(np.sqrt(np.mean(a * a)))
+    rms = lambda a: float(np.sqrt(np.mean(a)))
     return PredictionError(pos=rms(pos), vel=rms(vel), att=float(np.degrees(rms(att))),
                            pos_final=rms(pos[:, -1]), n_windows=pos.shape[0])  # fmt: skip
 
@@ -222,15 +230,20 @@ def fit(log: FlightLog, start: DroneFile, config: FitConfig | None = None, verbo
 
         def predict(theta: dict[str, jax.Array]) -> tuple[jax.Array, ...]:
             params = jax.tree.map(lambda a: jnp.broadcast_to(a, (n, *a.shape[1:])), params_of(theta))
-            return errors(rollout(step, data, params, win, n_sub, control), win)
+            return residuals(rollout(step, data, params, win, n_sub, control), win)
 
         return predict
 
     predict_train, predict_test = make_predict(train), make_predict(test)
 
+    scale = jnp.repeat(jnp.array([cfg.pos_scale, cfg.vel_scale, cfg.att_scale]), 3)
+
+    def weighted(theta: dict[str, jax.Array]) -> jax.Array:  # (S * H * 9,) residuals in loss units
+        res = predict_train(theta) / scale
+        return res.reshape(-1) / np.sqrt(res.shape[0] * res.shape[1])
+
     def loss_fn(theta: dict[str, jax.Array]) -> jax.Array:
-        pos, vel, att = predict_train(theta)
-        return jnp.mean((pos / cfg.pos_scale) ** 2 + (vel / cfg.vel_scale) ** 2 + (att / cfg.att_scale) ** 2)
+        return jnp.sum(weighted(theta) ** 2)
 
     theta = {name: jnp.zeros_like(getattr(base, name)) for name in fields}
     opt = optax.adam(optax.cosine_decay_schedule(cfg.learning_rate, max(cfg.iterations, 1), alpha=0.01))
@@ -249,10 +262,12 @@ def fit(log: FlightLog, start: DroneFile, config: FitConfig | None = None, verbo
         history.append(float(value))
         if not np.isfinite(history[-1]):
             raise FloatingPointError(f"the fit diverged at iteration {i} (loss {history[-1]}); lower learning_rate")
-        if verbose and (i % 50 == 0 or i == cfg.iterations - 1):
-            print(f"iteration {i:4d}: loss {history[-1]:.5g}")
+        if verbose and i % 50 == 0:
+            print(f"adam {i:4d}: loss {history[-1]:.5g}")
+    theta, refined = _gauss_newton(weighted, theta, cfg.refine, verbose)
+    history += refined
 
-    evaluate = jax.jit(lambda th: (predict_train(th), predict_test(th)))
+    evaluate = jax.jit(lambda th: (errors(predict_train(th)), errors(predict_test(th))))
     (tr0, te0), (tr1, te1) = evaluate(theta0), evaluate(theta)
     keys = _table_keys(fields)
     initial, fitted_all = params_to_table(params_of(theta0)), params_to_table(params_of(theta))
@@ -263,6 +278,39 @@ def fit(log: FlightLog, start: DroneFile, config: FitConfig | None = None, verbo
         train_error=(_summary(tr0), _summary(tr1)), held_out_error=(_summary(te0), _summary(te1)),
         loss=np.asarray(history), seconds=time.perf_counter() - t0,
     )  # fmt: skip
+
+
+def _gauss_newton(weighted, theta: dict, iterations: int, verbose: bool) -> tuple[dict, list[float]]:  # noqa: ANN001
+    """Levenberg-Marquardt on the residual vector `weighted(theta)`; the Jacobian comes from forward mode.
+
+    With a dozen parameters the Jacobian costs a dozen tangents of one rollout, and each step
+    solves the damped normal equations exactly: where Adam crawls along an ill-conditioned
+    valley (the joint scale of rpy_coef, rpy_rate_coef and rpy_cmd_coef), this lands in a few steps.
+    """
+    from jax.flatten_util import ravel_pytree
+
+    flat, unravel = ravel_pytree(theta)
+    fun = jax.jit(lambda x: weighted(unravel(x)))
+    jac = jax.jit(jax.jacfwd(lambda x: weighted(unravel(x))))
+    res = fun(flat)
+    loss, damping, history = float(res @ res), 1e-3, []
+    for i in range(iterations):
+        j = jac(flat)
+        norms = jnp.linalg.norm(j, axis=0)
+        # least squares on [J; sqrt(damping) diag(|J_i|)] (QR, not the squared-conditioned normal
+        # equations: float32); structurally zero entries (no effect on the residuals) take no step
+        reg = jnp.diag(jnp.sqrt(damping) * norms + (norms == 0))
+        step = jnp.linalg.lstsq(jnp.concatenate([j, reg]), jnp.concatenate([-res, jnp.zeros_like(flat)]))[0]
+        new_res = fun(flat + step)
+        new_loss = float(new_res @ new_res)
+        if np.isfinite(new_loss) and new_loss < loss:
+            flat, res, loss, damping = flat + step, new_res, new_loss, damping / 3
+        else:
+            damping *= 4
+        history.append(loss)
+        if verbose:
+            print(f"gauss-newton {i:3d}: loss {loss:.5g} (damping {damping:.1e})")
+    return unravel(flat), history
 
 
 def _table_keys(fields: tuple[str, ...]) -> list[str]:

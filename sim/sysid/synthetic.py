@@ -17,6 +17,8 @@ from sim.config import Control, Dynamics
 from sim.drone_file import DroneFile, make_sim
 from sim.params import FIELD_SOURCES, params_from_table, rpm_for_thrust
 from sim.rotation import quat_from_rotvec, quat_multiply
+from sim.stages import StageFn
+from sim.state import SimData
 from sim.sysid.fit import ADDITIVE_FIELDS, FIT_FIELDS
 from sim.sysid.log import FlightLog, make_log
 
@@ -51,6 +53,24 @@ def perturb(drone: DroneFile, rel: float = 0.2, seed: int = 0) -> DroneFile:
     return dataclasses.replace(drone, name=f"{drone.name}_perturbed", table=table)
 
 
+#: Time between the attitude kicks of `fly` [s].
+KICK_PERIOD = 0.15
+
+
+def _kick_stage(kicks: np.ndarray, period: int, state_period: int) -> StageFn:
+    """Stage adding `kicks[steps // period]` (n, 4) to the attitude setpoint the position loop wrote."""
+    table = jnp.asarray(kicks, jnp.float32)
+
+    def kick_stage(data: SimData) -> SimData:
+        att = data.controls.attitude
+        k = jnp.minimum(data.core.steps[0, 0] // period, len(kicks) - 1)
+        due = data.core.steps[0, 0] % state_period == 0  # once per position-loop tick, right after it wrote
+        staged = jnp.where(due, att.staged_cmd + table[k], att.staged_cmd)
+        return data.replace(controls=data.controls.replace(attitude=att.replace(staged_cmd=staged)))
+
+    return kick_stage
+
+
 def waypoints(duration: float, hold: float, seed: int) -> np.ndarray:
     """(n, 4) random [x, y, z m, yaw rad] waypoints, one per `hold` seconds, the first at the start."""
     rng = np.random.default_rng(seed)
@@ -80,7 +100,7 @@ def reference(t: np.ndarray, points: np.ndarray, hold: float) -> np.ndarray:
 
 
 def fly(
-    drone: DroneFile, duration: float = 30.0, log_freq: int = 100, hold: float = 1.5,
+    drone: DroneFile, duration: float = 30.0, log_freq: int = 100, hold: float = 1.5, kick: float = 0.1,
     noise: SensorNoise | None = None, seed: int = 0,
 ) -> FlightLog:  # fmt: skip
     """Fly `drone` along random waypoints from hover at (0, 0, 1) m and return the noisy log.
@@ -90,6 +110,10 @@ def fly(
         duration: logged flight time [s].
         log_freq: log rate [Hz]; must divide the sim rate, 500 Hz.
         hold: time at each waypoint before the next [s].
+        kick: largest random roll and pitch step [rad] added to the attitude setpoint of the
+            position loop, a new one every `KICK_PERIOD`: they excite the attitude dynamics at
+            their own time scale, which a smooth glide barely does (identification flights fly
+            such doublets on purpose).
         noise: sensor noise (default `SensorNoise()`); `SensorNoise(0, 0, 0, 0)` for none.
         seed: seed of the waypoints and of the noise.
     """
@@ -99,7 +123,13 @@ def fly(
         raise ValueError(f"log_freq={log_freq} Hz must divide the sim rate {sim.freq} Hz")
     n_sub, n = sim.freq // log_freq, int(round(duration * log_freq))
     data = _hover_start(sim)
-    state_cmd = reference(np.arange(n) / log_freq, waypoints(duration, hold, seed), hold)
+    t = np.arange(n) / log_freq
+    state_cmd = reference(t, waypoints(duration, hold, seed), hold)
+    kicks = np.zeros((int(duration / KICK_PERIOD) + 1, 4))
+    kicks[:, :2] = np.random.default_rng(seed + 2).uniform(-kick, kick, (len(kicks), 2))
+    stages = dict(sim.step_pipeline)
+    kick_stage = _kick_stage(kicks, round(KICK_PERIOD * sim.freq), sim.freq // sim.state_freq)
+    sim.step_pipeline = {"state_control": stages.pop("state_control"), "kick": kick_stage, **stages}
     step = sim.build_step_fn()
     model_input = "rotor_vel" if drone.dynamics == Dynamics.first_principles else "attitude"
 

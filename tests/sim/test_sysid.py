@@ -102,29 +102,30 @@ def _replay(sim, log, start: int, n: int) -> np.ndarray:
 
 
 @pytest.mark.integration
-def test_so_rpy_fit_predicts_held_out_flight_and_its_file_flies_it(tmp_path):
+def test_so_rpy_fit_recovers_a_noise_free_model_and_its_file_flies_it(tmp_path):
     start = shipped_drone("cf2x_L250", "so_rpy", name="fit")
     truth = perturb(start, seed=1)
-    log = fly(truth, duration=10.0, log_freq=100, seed=2)
-    result = fit(log, start, FitConfig(iterations=100, learning_rate=0.05, stride=0.3))
-    (te0, te1) = result.held_out_error
-    assert te1.att < te0.att / 3 and te1.pos_final < te0.pos_final / 2
-    assert result.loss[-1] < result.loss[0] / 10
+    clean = fly(truth, duration=8.0, log_freq=100, seed=2, noise=SensorNoise(0.0, 0.0, 0.0, 0.0))
+    result = fit(clean, start, FitConfig(iterations=30, refine=8, stride=0.3))
+    assert max(recovery_errors(truth, result.fitted).values()) < 0.005
+    te0, te1 = result.held_out_error
+    assert te1.att < te0.att / 20 and te1.pos_final < te0.pos_final / 20
     # The fitted file, flown by a plain Sim from a held-out state, follows the log; the start model does not.
     path = write_drone_file(tmp_path / "fit.toml", result.drone)
     kwargs = dict(control="attitude", attitude_freq=500)
-    k0, n = int(0.8 * len(log)), 50
-    clean = fly(truth, duration=10.0, log_freq=100, seed=2, noise=SensorNoise(0.0, 0.0, 0.0, 0.0))
+    k0, n = int(0.8 * len(clean)), 50
     fitted = _replay(make_sim(path, **kwargs), clean, k0, n)
     nominal = _replay(make_sim(start, **kwargs), clean, k0, n)
     fitted_err = np.abs(fitted[-1] - clean.pos[k0 + n]).max()
-    assert fitted_err < 0.01
-    assert fitted_err < np.abs(nominal[-1] - clean.pos[k0 + n]).max() / 2
+    assert fitted_err < 1e-3
+    assert fitted_err < np.abs(nominal[-1] - clean.pos[k0 + n]).max() / 10
 
 
 @pytest.mark.slow
-def test_so_rpy_fit_recovers_parameters_within_2_percent():
+def test_so_rpy_fit_recovers_parameters_within_2_percent_from_a_noisy_log():
     start = shipped_drone("cf2x_L250", "so_rpy")
     truth = perturb(start, seed=1)
-    result = fit(fly(truth, duration=30.0, log_freq=100, seed=2), start, FitConfig(iterations=300))
+    result = fit(fly(truth, duration=30.0, log_freq=100, seed=2), start)
     assert max(recovery_errors(truth, result.fitted).values()) < 0.02
+    te0, te1 = result.held_out_error
+    assert te1.att < te0.att / 5

@@ -85,6 +85,8 @@ nav:
       - Pipelines and custom stages: simulator/pipelines.md
       - Differentiating through the sim: simulator/gradients.md
       - Scene and sensors: simulator/scene.md
+      - Sampling MPC: simulator/sampling-mpc.md
+      - System identification: simulator/sysid.md
   - Tasks:
       - tasks/index.md
       - DroneReachPos-v0: tasks/reach_pos.md

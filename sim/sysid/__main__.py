@@ -57,7 +57,10 @@ def main(argv: list[str] | None = None) -> int:
         from sim.sysid.synthetic import recovery_errors
 
         truth = load_drone_file(args.truth)
-        for key, err in recovery_errors(truth, result.fitted).items():
+        rpm_range = (
+            (float(log.cmd.min()), float(log.cmd.max())) if truth.dynamics == Dynamics.first_principles else None
+        )
+        for key, err in recovery_errors(truth, result.fitted, rpm_range).items():
             print(f"  recovery error {key:16s}: {err:.3%}")
     if args.out is not None:
         comment = (

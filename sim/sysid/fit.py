@@ -128,8 +128,18 @@ def model_sim(base: str, dynamics: Dynamics, n_worlds: int, sim_freq: int) -> Si
     sim = Sim(n_worlds=n_worlds, drone=base, dynamics=dynamics, control=control, freq=sim_freq,
               attitude_freq=sim_freq, devices=1)  # fmt: skip
     del sim.step_pipeline["clip_floor"]  # a log may start on the ground; the clip would zero gradients
+    if control == Control.rotor_vel:
+        # The logged rotor commands are what the motors got: clipping them again at the limits of
+        # the parameters being fitted (rpm_max follows thrust_coef) would change the input.
+        sim.step_pipeline["rotor_vel_control"] = _commit_logged_rotor_cmd
     sim.build_step_fn()
     return sim
+
+
+def _commit_logged_rotor_cmd(data: SimData) -> SimData:
+    """Rotor-speed stage of the fit: commit the staged command as it is."""
+    rotor = data.controls.rotor_vel
+    return data.replace(controls=data.controls.replace(rotor_vel=rotor.replace(cmd=rotor.staged_cmd)))
 
 
 def rollout(step, data: SimData, params: SimParams, win: Windows, n_sub: int, control: Control) -> tuple:  # noqa: ANN001

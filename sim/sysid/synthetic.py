@@ -171,10 +171,14 @@ def _hover_start(sim) -> object:  # noqa: ANN001
     )
 
 
-def recovery_errors(truth: DroneFile, fitted: dict) -> dict[str, float]:
+def recovery_errors(truth: DroneFile, fitted: dict, rpm_range: tuple[float, float] | None = None) -> dict[str, float]:
     """Largest error per fitted key: relative for the scaled fields, in hover thrusts for the additive ones.
 
-    Entries that are zero in the truth are skipped (the fit keeps them zero).
+    Entries that are zero in the truth are skipped (the fit keeps them zero). With `rpm_range`
+    (first_principles) also `thrust_curve` and `torque_curve`: the largest relative error of the
+    fitted polynomial over that range of rotor speeds [RPM]. Over the narrow range a flight
+    spans, W and W^2 are nearly collinear, so the curve is pinned down far better than its
+    coefficients.
     """
     base = params_from_table(truth.table, 1, 1)
     hover = float(base.mass[0, 0, 0]) * float(-base.gravity[0, 0, 2])
@@ -187,6 +191,11 @@ def recovery_errors(truth: DroneFile, fitted: dict) -> dict[str, float]:
         else:
             nonzero = true != 0
             out[key] = float(np.max(np.abs(got[nonzero] / true[nonzero] - 1.0)))
+    if rpm_range is not None and truth.dynamics == Dynamics.first_principles:
+        rpm = np.linspace(*rpm_range, 100)
+        for key, name in (("thrust_coef", "thrust_curve"), ("torque_coef", "torque_curve")):
+            curve_true, curve_got = (np.polyval(np.asarray(c)[::-1], rpm) for c in (truth.table[key], fitted[key]))
+            out[name] = float(np.max(np.abs(curve_got / curve_true - 1.0)))
     return out
 
 

@@ -129,3 +129,16 @@ def test_so_rpy_fit_recovers_parameters_within_2_percent_from_a_noisy_log():
     assert max(recovery_errors(truth, result.fitted).values()) < 0.02
     te0, te1 = result.held_out_error
     assert te1.att < te0.att / 5
+
+
+@pytest.mark.slow
+def test_first_principles_fit_recovers_rotor_dynamics_and_the_thrust_curve():
+    start = shipped_drone("cf2x_L250", "first_principles")
+    truth = perturb(start, seed=1)
+    log = fly(truth, duration=20.0, log_freq=500, seed=2)
+    result = fit(log, start)
+    errs = recovery_errors(truth, result.fitted, (float(log.cmd.min()), float(log.cmd.max())))
+    assert max(errs["rotor_dyn_rise"], errs["rotor_dyn_fall"], errs["thrust_curve"]) < 0.02
+    assert errs["torque_curve"] < 0.05  # yaw excites the drag torque less; see docs/simulator/sysid.md
+    te0, te1 = result.held_out_error
+    assert te1.pos_final < te0.pos_final / 5

@@ -7,7 +7,8 @@ Models with a state the log does not hold (rotor speeds, the so_rpy_rotor* thrus
 warm-up first: the body state is pinned to the log sample by sample while that hidden state
 follows the logged commands, so it has forgotten its guess when the scored part begins.
 
-Parameters are fitted as log-scale factors on their starting values (Adam, `optax`), so every
+Parameters are fitted as log-scale factors on their starting values (Adam from `optax`, then a
+few Levenberg-Marquardt steps with the Jacobian from forward-mode differentiation), so every
 entry keeps its sign and an entry that is zero at the start stays zero (the model's structure,
 e.g. the off-diagonal drag terms, is kept); `thrust_offset`, zero for every shipped drone, is
 fitted additively in units of the hover thrust. Mass, inertia, arm length and the thrust limits

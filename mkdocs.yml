@@ -87,6 +87,8 @@ nav:
       - Add a dynamics model: simulator/add-dynamics.md
       - Differentiating through the sim: simulator/gradients.md
       - Scene and sensors: simulator/scene.md
+      - Sampling MPC: simulator/sampling-mpc.md
+      - System identification: simulator/sysid.md
   - Tasks:
       - tasks/index.md
       - DroneReachPos-v0: tasks/reach_pos.md

@@ -103,17 +103,15 @@ class SB3VecEnv(BatchedVecEnv):
         return flatten_obs(obs, self._keys), reward.astype(np.float32), dones, infos
 
     def _infos(self, info: dict[str, Any], dones: np.ndarray, time_limit: np.ndarray) -> list[dict[str, Any]]:
-        final = info.get("final_info", info)
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
         done_idx = np.flatnonzero(dones)
-        if done_idx.size:
-            terminal = flatten_obs(info["final_obs"], self._keys)
-            for i in done_idx:  # the per-env dict list is SB3's interface; only finished envs fill it
-                infos[i] = {
-                    "terminal_observation": terminal[i],
-                    "TimeLimit.truncated": bool(time_limit[i]),
-                    "is_success": bool(final["is_success"][i]),
-                }
+        for i in done_idx:  # the per-env dict list is SB3's interface; only finished envs fill it
+            final = info["final_obs"][i]  # env i's own observation dict (Gymnasium's SAME_STEP form)
+            infos[i] = {
+                "terminal_observation": np.concatenate([np.ravel(final[k]) for k in self._keys]).astype(np.float32),
+                "TimeLimit.truncated": bool(time_limit[i]),
+                "is_success": bool(info["final_info"]["is_success"][i]),
+            }
         return infos
 
     def seed(self, seed: int | None = None) -> Sequence[None | int]:

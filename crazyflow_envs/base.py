@@ -13,7 +13,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
-from crazyflow_envs import core, transfer
+from crazyflow_envs import core, seeding, transfer, vector_info
 from crazyflow_envs.actions import ACTION_SIZE, ActionScale
 from crazyflow_envs.tasks.task import Task, base_obs_space
 from sim import Control, Dynamics, Sim
@@ -27,6 +27,7 @@ _RANDOMIZERS = {
     "motor_coef": sim_randomize.randomize_motor_coef,
 }
 _AUTORESET = {m.value: m for m in AutoresetMode}
+OBS_MODES = ("dict", "box")
 
 
 class DroneVecEnv(gymnasium.vector.VectorEnv):
@@ -54,12 +55,28 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
         devices: None (one device) or the number / list of devices to shard the envs over.
         step_kernel: the sim's step: "auto" (the fused GPU kernel on one NVIDIA GPU, else XLA),
             "xla" or "pallas" (see `sim.Sim`).
-        render_mode: None or "rgb_array".
-        **ranges: overrides of the task's reset ranges (see the task's env card).
+        render_mode: None, "rgb_array" or "human" (a viewer window of world 0, drawn at every
+            step and reset).
+        obs_mode: "dict" (default: a Dict of named entries) or "box": the same entries
+            concatenated into one float32 Box in the Dict's (sorted) key order, for Box-only code;
+            `obs_slices` maps each name to its slice (layout in the task's env card).
+        **ranges: overrides of the task's reset ranges (see the task's env card); any other
+            keyword is a TypeError, as Python raises for an unexpected keyword argument.
+
+    Info:
+        Gymnasium's vector convention: every key `k` at every level (`reward_terms` and its
+        terms, `final_info` and its entries) has a bool mask `_k` (num_envs,) of the envs that
+        report it; its values elsewhere are meaningless. NEXT_STEP envs reset instead of stepped
+        report nothing; SAME_STEP envs that ended report under `final_info`, their last
+        observation is `final_obs[i]` (an object array, None elsewhere), as `SyncVectorEnv` does.
+
+    Pickling:
+        A pickled env (pickle, cloudpickle) is rebuilt from its constructor arguments in the new
+        process and carries its state and random streams, so the copy steps as the original would.
 
     """
 
-    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": ["rgb_array"], "render_fps": 50}
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": ["rgb_array", "human"], "render_fps": 50}
 
     def __init__(
         self,
@@ -82,8 +99,13 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
         devices: int | list | None = None,
         step_kernel: str = "auto",
         render_mode: str | None = None,
+        obs_mode: str = "dict",
         **ranges: Any,
     ) -> None:
+        self._init_args = {k: v for k, v in locals().items() if k not in ("self", "ranges", "__class__")} | ranges
+        unexpected = sorted(set(ranges) - set(task.default_ranges()))
+        if unexpected:
+            raise TypeError(f"{type(self).__name__}.__init__() got an unexpected keyword argument {unexpected[0]!r}")
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         if isinstance(freq, bool) or not isinstance(freq, (int, np.integer)) or freq <= 0 or sim_freq % freq:
@@ -95,12 +117,15 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
             raise ValueError(f"autoreset_mode must be one of {list(_AUTORESET)}, got {autoreset_mode!r}")
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+        if obs_mode not in OBS_MODES:
+            raise ValueError(f"obs_mode must be one of {list(OBS_MODES)}, got {obs_mode!r}")
         self.num_envs = int(num_envs)
         self.freq = int(freq)
         self.n_substeps = int(sim_freq) // self.freq
         self.render_mode = render_mode
         self.jax_outputs = bool(jax_outputs)
-        self.metadata = {**self.metadata, "autoreset_mode": _AUTORESET[mode], "render_fps": self.freq}
+        self.autoreset_mode = _AUTORESET[mode]
+        self.metadata = {**self.metadata, "autoreset_mode": self.autoreset_mode, "render_fps": self.freq}
 
         max_steps = int(round(max_episode_time * self.freq))
         task = dataclasses.replace(task, env_freq=self.freq, max_episode_steps=max_steps)
@@ -127,9 +152,13 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
             sim_step=self.sim.build_step_fn(),
             sim_reset=self.sim.build_reset_fn(),
             compact_reset=len(self.sim.devices) == 1,
+            obs_mode=obs_mode,
         )
         self._ranges = self._validated_ranges(task.default_ranges(), ranges, "constructor argument")
-        self.single_observation_space = spaces.Dict(base_obs_space() | task.extra_obs_space())
+        dict_space = spaces.Dict(base_obs_space() | task.extra_obs_space())
+        #: name -> slice of each entry in the flat (obs_mode="box") observation, in the Dict's key order.
+        self.obs_slices = core.obs_slices(dict_space)
+        self.single_observation_space = dict_space if obs_mode == "dict" else spaces.flatten_space(dict_space)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.single_action_space = spaces.Box(-1.0, 1.0, (ACTION_SIZE,), np.float32)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
@@ -189,22 +218,22 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict]:
         """Reset all envs (or those in `options["reset_mask"]`); other option keys set reset ranges."""
         self._check_open()
+        # Everything is checked before anything changes: a refused reset leaves the env as it was.
+        seed = seeding.check_seed(seed)
         options = dict(options or {})
         mask = self._reset_mask(options.pop("reset_mask", None))
-        if seed is not None:
-            if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
-                raise ValueError(f"seed must be an integer or None, got {seed!r}")
-            self._np_random, self._np_random_seed = gymnasium.utils.seeding.np_random(int(seed))
         if options:
             current = {k: np.asarray(v) for k, v in self._ranges.items()}
             self._ranges = self._validated_ranges(current, options, "reset option")
+        if seed is not None:
+            self._np_random, self._np_random_seed = gymnasium.utils.seeding.np_random(seed)
         if self._state is None or seed is not None:
-            sim_seed = int(seed) if seed is not None else int(self.np_random.integers(2**31))
-            self.sim.seed(sim_seed)
+            seeding.seed_sim(self.sim, seed if seed is not None else int(self.np_random.integers(2**31)))
             self._set_state(core.init_state(self.cfg, self.sim.data, self._ranges))
             mask = self._reset_mask(None)
         state, obs = self._reset_fn(self.state.replace(ranges=self._ranges), self.sim.default_data, mask)
         self._set_state(state)
+        self._render_human()
         return self._out(obs), {}
 
     def _reset_mask(self, mask: Any) -> jax.Array:  # noqa: ANN401
@@ -230,7 +259,13 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
         if self.jax_outputs:
             state, out = self._step_fn(self.state, self.sim.default_data, actions)
             self._set_state(state)
-            return out
+        else:
+            out = self._packed_numpy_step(actions)
+        *out, info, present = out
+        self._render_human()
+        return (*out, vector_info.gym_info(info, present))
+
+    def _packed_numpy_step(self, actions: Any) -> tuple:  # noqa: ANN401
         # NumPy outputs: the state stays packed from step to step and the outputs come back in one
         # host copy per dtype; the sim's own view of its data is unpacked only if someone reads it.
         if self._parts is None:
@@ -281,11 +316,16 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
         return tree if self.jax_outputs else jax.device_get(tree)
 
     def render(self) -> np.ndarray | None:
-        """RGB image of world 0 (render_mode="rgb_array")."""
+        """RGB image of world 0 (render_mode="rgb_array"); draws the viewer window in "human" mode."""
         self._check_open()
         if self.render_mode is None:
             return None
-        return self.sim.render(mode="rgb_array", world=0)
+        return self.sim.render(mode=self.render_mode, world=0)
+
+    def _render_human(self) -> None:
+        # Gymnasium's convention: a "human" env draws itself at every step and reset.
+        if self.render_mode == "human":
+            self.render()
 
     def close(self, **kwargs: Any) -> None:
         """Release the sim; the env cannot be used afterwards."""
@@ -298,6 +338,62 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
         if self._closed:
             raise RuntimeError("this env was closed; create a new one")
 
+    # Sub-env access (Gymnasium's `SyncVectorEnv` semantics over one batched env) ---------------
+
+    def call(self, name: str, *args: Any, **kwargs: Any) -> tuple[Any, ...]:  # noqa: ANN401
+        """Call method `name` (or read attribute `name`); one result per env, as `SyncVectorEnv.call`.
+
+        The envs are worlds of one batched env, so a method runs once and its result is repeated.
+        """
+        value = getattr(self, name)
+        result = value(*args, **kwargs) if callable(value) else value
+        return (result,) * self.num_envs
+
+    def get_attr(self, name: str) -> tuple[Any, ...]:
+        """Attribute `name`, one entry per env."""
+        return self.call(name)
+
+    def set_attr(self, name: str, values: Any) -> None:  # noqa: ANN401
+        """Set attribute `name`: one value for every env, or a list / tuple of one value per env.
+
+        The worlds share one batched env, so per-env values must all be equal (ValueError otherwise).
+        """
+        if isinstance(values, (list, tuple)):
+            if len(values) != self.num_envs:
+                raise ValueError(
+                    f"values must be a list or tuple with one entry per env ({self.num_envs}), got {len(values)}"
+                )
+            if any(v is not values[0] and v != values[0] for v in values[1:]):
+                raise ValueError(f"set_attr({name!r}): the envs are worlds of one batched env and share one value")
+            values = values[0]
+        setattr(self, name, values)
+
+    # Pickling ------------------------------------------------------------------------------------
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Constructor arguments, env state and random streams (jitted code and devices are rebuilt)."""
+        running = not self._closed and self._state is not None
+        return {
+            "init": self._init_args,
+            "ranges": jax.device_get(self._ranges),
+            "np_random": (self._np_random, self._np_random_seed),
+            "state": _to_host(self.state) if running else None,
+            "default": _to_host(self.sim.default_data) if running else None,
+            "closed": self._closed,
+        }
+
+    def __setstate__(self, saved: dict[str, Any]) -> None:
+        """Rebuild the env in this process and put the saved state on its device(s)."""
+        DroneVecEnv.__init__(self, **saved["init"])
+        self._ranges = {k: jnp.asarray(v) for k, v in saved["ranges"].items()}
+        self._np_random, self._np_random_seed = saved["np_random"]
+        if saved["state"] is not None:
+            self.sim.default_data = self.sim._place(_from_host(saved["default"]))
+            self._set_state(self.sim._place(_from_host(saved["state"])))
+        if saved["closed"]:
+            self.close()
+
+
     # Functional access -------------------------------------------------------------------------
 
     @property
@@ -308,3 +404,29 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
         if self._state_is_stale:
             self._state, self._state_is_stale = core.unpack_parts(self._spec, self._parts), False
         return self._state
+
+
+def _to_host(tree: Any) -> Any:  # noqa: ANN401
+    """NumPy copy of a pytree; typed PRNG keys travel as their raw key data."""
+    def get(x: Any) -> Any:  # noqa: ANN401
+        if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
+            return _KeyData(np.asarray(jax.random.key_data(x)), str(jax.random.key_impl(x)))
+        return np.asarray(x)
+
+    return jax.tree.map(get, tree)
+
+
+def _from_host(tree: Any) -> Any:  # noqa: ANN401
+    """Inverse of `_to_host` (JAX arrays on the default device)."""
+    def put(x: Any) -> Any:  # noqa: ANN401
+        if isinstance(x, _KeyData):
+            return jax.random.wrap_key_data(x.data, impl=x.impl)
+        return jnp.asarray(x)
+
+    return jax.tree.map(put, tree, is_leaf=lambda x: isinstance(x, _KeyData))
+
+
+@dataclasses.dataclass(frozen=True)
+class _KeyData:
+    data: np.ndarray
+    impl: str

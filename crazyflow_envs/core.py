@@ -14,6 +14,8 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
+from gymnasium import spaces
 
 from crazyflow_envs import transfer
 from crazyflow_envs.actions import ACTION_SIZE, ActionScale, action_to_command
@@ -43,6 +45,7 @@ class EnvConfig:
     # Resample only the few reset worlds (`_sample_episodes`); off for envs split over several
     # devices, where counting the reset worlds would be an all-reduce in every step (`sim.stages.SHARDED`).
     compact_reset: bool = True
+    obs_mode: str = "dict"  # "box": the Dict's entries concatenated in its (sorted) key order
 
 
 @pytree_dataclass
@@ -63,7 +66,19 @@ def observe(cfg: EnvConfig, state: EnvState) -> dict[str, jax.Array]:
     obs = {"pos": s.pos[:, 0], "quat": s.quat[:, 0], "vel": s.vel[:, 0], "ang_vel": s.ang_vel[:, 0]}
     obs |= cfg.task.observe(state.sim, state.task, state.steps)
     limits = base_obs_space() | cfg.task.extra_obs_space()
-    return {k: jnp.clip(v, limits[k].low, limits[k].high).astype(jnp.float32) for k, v in obs.items()}
+    obs = {k: jnp.clip(v, limits[k].low, limits[k].high).astype(jnp.float32) for k, v in obs.items()}
+    if cfg.obs_mode == "box":
+        return jnp.concatenate([obs[k] for k in sorted(obs)], axis=-1)
+    return obs
+
+
+def obs_slices(space: spaces.Dict) -> dict[str, slice]:
+    """name -> slice of each entry of a Dict observation space in its flat (obs_mode="box") form."""
+    out, start = {}, 0
+    for name, sub in space.spaces.items():  # a Dict keeps its keys sorted, as `observe` concatenates them
+        out[name] = slice(start, start + int(np.prod(sub.shape)))
+        start = out[name].stop
+    return out
 
 
 def _select(mask: jax.Array, new: Any, old: Any) -> Any:  # noqa: ANN401
@@ -182,7 +197,7 @@ def step(cfg: EnvConfig, state: EnvState, default_sim: SimData, action: jax.Arra
         )
         return new, (observe(cfg, new), reward, terminated, truncated, info)
     if cfg.autoreset_mode == SAME_STEP:
-        final_obs = {k: jnp.nan_to_num(v) for k, v in observe(cfg, stepped).items()}
+        final_obs = jax.tree.map(jnp.nan_to_num, observe(cfg, stepped))
         new = reset_worlds(cfg, stepped, default_sim, ended | info["diverged"])
         info = info | {"final_obs": final_obs, "_final_obs": ended, "final_info": dict(info), "_final_info": ended}
         return new, (observe(cfg, new), out["reward"], out["terminated"], out["truncated"], info)
@@ -191,10 +206,29 @@ def step(cfg: EnvConfig, state: EnvState, default_sim: SimData, action: jax.Arra
     return new, (observe(cfg, new), out["reward"], out["terminated"], out["truncated"], info)
 
 
+def info_mask(cfg: EnvConfig, state: EnvState, out: tuple) -> jax.Array:
+    """(W,) bool: the worlds whose top-level `info` is this step's, as Gymnasium's `_key` masks say.
+
+    As in `gymnasium.vector.SyncVectorEnv`: a NEXT_STEP world that was reset instead of stepped has
+    no step info, and a SAME_STEP world that just ended has its step info under `final_info`.
+    """
+    if cfg.autoreset_mode == NEXT_STEP:
+        return ~state.done
+    if cfg.autoreset_mode == SAME_STEP:
+        return ~(out[2] | out[3])
+    return jnp.ones_like(state.done)
+
+
+def masked_step(cfg: EnvConfig, state: EnvState, default_sim: SimData, action: jax.Array) -> tuple[EnvState, tuple]:
+    """`step`, with `info_mask` appended to its outputs (what the Gymnasium edge needs)."""
+    new, out = step(cfg, state, default_sim, action)
+    return new, (*out, info_mask(cfg, state, out))
+
+
 @functools.cache
 def compiled_step(cfg: EnvConfig) -> Callable:
-    """Jitted `step` for `cfg` (cached, so envs of one configuration share it)."""
-    return jax.jit(functools.partial(step, cfg))
+    """Jitted `masked_step` for `cfg` (cached, so envs of one configuration share it)."""
+    return jax.jit(functools.partial(masked_step, cfg))
 
 
 def state_spec(cfg: EnvConfig, state: EnvState, default_sim: SimData, action: Any) -> PackedSpec:  # noqa: ANN401
@@ -211,7 +245,7 @@ def constant_spec(tree: Any, n_worlds: int) -> PackedSpec:  # noqa: ANN401
 
 @functools.cache
 def compiled_packed_step(cfg: EnvConfig) -> Callable:
-    """`step` for `cfg` on packed state, with packed outputs: few arrays per call in and out.
+    """`masked_step` for `cfg` on packed state, with packed outputs: few arrays per call in and out.
 
     Returns `(state_parts, default_parts, action, *, spec, default_spec) -> (state_parts, buffers,
     layout)`, where `*_parts` are `(buffers, loose, fixed)` of a `PackedSpec` (see
@@ -227,7 +261,7 @@ def compiled_packed_step(cfg: EnvConfig) -> Callable:
         parts: tuple, default_parts: tuple, action: jax.Array, spec: PackedSpec, default_spec: PackedSpec
     ) -> tuple[tuple, tuple[jax.Array, ...]]:
         state = _assemble(spec, parts)
-        new, out = step(cfg, state, _assemble(default_spec, default_parts), jnp.asarray(action))
+        new, out = masked_step(cfg, state, _assemble(default_spec, default_parts), jnp.asarray(action))
         layout = layouts[(spec, action.shape)] = transfer.layout_of(out, action.shape[0])
         return spec.split(new), transfer.pack(layout, out)
 

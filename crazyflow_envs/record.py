@@ -28,6 +28,7 @@ from gymnasium.vector import AutoresetMode, VectorWrapper
 from crazyflow_envs.policies import POLICIES, Policy, load_policy_file, make_policy
 from crazyflow_envs.recorder import RolloutRecorder, check_output_path, import_rerun
 from crazyflow_envs.tasks.figure_eight import FigureEightTask, figure_eight
+from crazyflow_envs.vector_info import without_masks
 
 if TYPE_CHECKING:
     from crazyflow_envs.base import DroneVecEnv
@@ -170,7 +171,7 @@ class RecordRollout(VectorWrapper, _EpisodeLog):
         if self._steps % self.every == 0:
             frame = {"action": np.asarray(actions, np.float64)[self._idx].reshape(len(self._idx), -1, 4),
                      "reward": _numpy(reward, self._idx), "is_success": success,
-                     "reward_terms": {k: _numpy(v, self._idx) for k, v in info["reward_terms"].items()}}  # fmt: skip
+                     "reward_terms": {k: _numpy(v, self._idx) for k, v in without_masks(info["reward_terms"]).items()}}  # fmt: skip
             self._log_env(frame)
         return out
 

@@ -9,6 +9,7 @@ import jax
 import numpy as np
 
 from crazyflow_envs.base import DroneVecEnv
+from crazyflow_envs.vector_info import strip_masks
 
 
 def _first(tree: Any) -> Any:  # noqa: ANN401
@@ -54,7 +55,7 @@ class SingleDroneEnv(gymnasium.Env):
         if arr.shape != self.action_space.shape:
             raise ValueError(f"action must have shape {self.action_space.shape}, got {arr.shape}")
         obs, reward, terminated, truncated, info = self.vec.step(arr[None])
-        return _first(obs), float(reward[0]), bool(terminated[0]), bool(truncated[0]), _first(info)
+        return _first(obs), float(reward[0]), bool(terminated[0]), bool(truncated[0]), _first(strip_masks(info))
 
     def render(self) -> np.ndarray | None:
         """RGB image (render_mode="rgb_array")."""

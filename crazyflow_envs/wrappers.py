@@ -21,6 +21,8 @@ from gymnasium.vector import AutoresetMode, VectorEnv, VectorWrapper
 from gymnasium.vector.utils import batch_space
 from scipy.spatial.transform import Rotation
 
+from crazyflow_envs.vector_info import per_env, stacked_final_obs, without_masks
+
 #: Observation keys that hold world-frame vectors, and their names after BodyFrameObservation.
 WORLD_FRAME_KEYS = ("vel", "difference_to_goal", "difference_to_target_vel")
 
@@ -49,8 +51,9 @@ class _ObsTransform(VectorWrapper):
     def step(self, actions: Any) -> tuple[Any, Any, Any, Any, dict]:  # noqa: ANN401
         """Step and transform the observation (and the final one)."""
         obs, reward, term, trunc, info = self.env.step(actions)
-        if "final_obs" in info:
-            info = info | {"final_obs": self.observations(info["final_obs"])}
+        if "final_obs" in info:  # one env's observation per entry (SyncVectorEnv's form): transformed as a batch
+            final = self.observations(stacked_final_obs(info, self.env.single_observation_space))
+            info = info | {"final_obs": per_env(final, info["_final_obs"])}
         return self.observations(obs), reward, term, trunc, info
 
 
@@ -189,10 +192,9 @@ class ObsActionHistory(VectorWrapper):
         self._obs[:, -1], self._act[:, -1] = obs, act
         if "final_obs" in info:
             f_obs, f_act = np.roll(final[0], -1, axis=1), np.roll(final[1], -1, axis=1)
-            f_obs[:, -1], f_act[:, -1] = np.asarray(info["final_obs"]), act
-            info = info | {
-                "final_obs": np.concatenate([f_obs.reshape(self.num_envs, -1), f_act.reshape(self.num_envs, -1)], -1)
-            }
+            f_obs[:, -1], f_act[:, -1] = stacked_final_obs(info, self.env.single_observation_space), act
+            stacked = np.concatenate([f_obs.reshape(self.num_envs, -1), f_act.reshape(self.num_envs, -1)], -1)
+            info = info | {"final_obs": per_env(stacked, info["_final_obs"])}
         self._restart(_episode_starts(self.env.metadata["autoreset_mode"], self._done, done), obs)
         self._done = done
         return self._stacked(), reward, term, trunc, info
@@ -218,7 +220,7 @@ class RewardTermWeights(VectorWrapper):
     def step(self, actions: Any) -> tuple[Any, np.ndarray, Any, Any, dict]:  # noqa: ANN401
         """Step and re-weight; terms of reset envs are zero, as their reward is."""
         obs, reward, term, trunc, info = self.env.step(actions)
-        terms = info["reward_terms"]
+        terms = without_masks(info["reward_terms"])
         reward = sum(self.weights[k] * np.asarray(v) for k, v in terms.items()).astype(np.float32)
         return obs, reward, term, trunc, info
 

@@ -14,6 +14,7 @@ from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
 from crazyflow_envs import core, seeding, transfer, vector_info
+from crazyflow_envs.seeding import from_host, to_host
 from crazyflow_envs.actions import ACTION_SIZE, ActionScale
 from crazyflow_envs.tasks.task import Task, base_obs_space
 from sim import Control, Dynamics, Sim
@@ -377,8 +378,8 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
             "init": self._init_args,
             "ranges": jax.device_get(self._ranges),
             "np_random": (self._np_random, self._np_random_seed),
-            "state": _to_host(self.state) if running else None,
-            "default": _to_host(self.sim.default_data) if running else None,
+            "state": to_host(self.state) if running else None,
+            "default": to_host(self.sim.default_data) if running else None,
             "closed": self._closed,
         }
 
@@ -388,8 +389,8 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
         self._ranges = {k: jnp.asarray(v) for k, v in saved["ranges"].items()}
         self._np_random, self._np_random_seed = saved["np_random"]
         if saved["state"] is not None:
-            self.sim.default_data = self.sim._place(_from_host(saved["default"]))
-            self._set_state(self.sim._place(_from_host(saved["state"])))
+            self.sim.default_data = self.sim._place(from_host(saved["default"]))
+            self._set_state(self.sim._place(from_host(saved["state"])))
         if saved["closed"]:
             self.close()
 
@@ -404,29 +405,3 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
         if self._state_is_stale:
             self._state, self._state_is_stale = core.unpack_parts(self._spec, self._parts), False
         return self._state
-
-
-def _to_host(tree: Any) -> Any:  # noqa: ANN401
-    """NumPy copy of a pytree; typed PRNG keys travel as their raw key data."""
-    def get(x: Any) -> Any:  # noqa: ANN401
-        if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
-            return _KeyData(np.asarray(jax.random.key_data(x)), str(jax.random.key_impl(x)))
-        return np.asarray(x)
-
-    return jax.tree.map(get, tree)
-
-
-def _from_host(tree: Any) -> Any:  # noqa: ANN401
-    """Inverse of `_to_host` (JAX arrays on the default device)."""
-    def put(x: Any) -> Any:  # noqa: ANN401
-        if isinstance(x, _KeyData):
-            return jax.random.wrap_key_data(x.data, impl=x.impl)
-        return jnp.asarray(x)
-
-    return jax.tree.map(put, tree, is_leaf=lambda x: isinstance(x, _KeyData))
-
-
-@dataclasses.dataclass(frozen=True)
-class _KeyData:
-    data: np.ndarray
-    impl: str

@@ -1,10 +1,12 @@
-"""Seeds as Gymnasium documents them (any non-negative Python int) reduced to the sim's JAX key."""
+"""Seeds as Gymnasium documents them (any non-negative Python int) reduced to the sim's JAX key; env state to and from the host."""
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 _WORD = 0xFFFFFFFF
@@ -37,3 +39,29 @@ def seed_sim(sim: Any, seed: int) -> None:  # noqa: ANN401
     key = sim._place(key)
     sim.data = sim.data.replace(core=sim.data.core.replace(rng_key=key))
     sim.default_data = sim.default_data.replace(core=sim.default_data.core.replace(rng_key=key))
+
+
+def to_host(tree: Any) -> Any:  # noqa: ANN401
+    """NumPy copy of a pytree; typed PRNG keys travel as their raw key data."""
+    def get(x: Any) -> Any:  # noqa: ANN401
+        if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
+            return _KeyData(np.asarray(jax.random.key_data(x)), str(jax.random.key_impl(x)))
+        return np.asarray(x)
+
+    return jax.tree.map(get, tree)
+
+
+def from_host(tree: Any) -> Any:  # noqa: ANN401
+    """Inverse of `to_host` (JAX arrays on the default device)."""
+    def put(x: Any) -> Any:  # noqa: ANN401
+        if isinstance(x, _KeyData):
+            return jax.random.wrap_key_data(x.data, impl=x.impl)
+        return jnp.asarray(x)
+
+    return jax.tree.map(put, tree, is_leaf=lambda x: isinstance(x, _KeyData))
+
+
+@dataclasses.dataclass(frozen=True)
+class _KeyData:
+    data: np.ndarray
+    impl: str

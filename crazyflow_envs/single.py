@@ -9,6 +9,7 @@ import jax
 import numpy as np
 
 from crazyflow_envs.base import DroneVecEnv
+from crazyflow_envs.seeding import check_seed
 from crazyflow_envs.vector_info import strip_masks
 
 
@@ -43,7 +44,7 @@ class SingleDroneEnv(gymnasium.Env):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict]:
         """Start an episode; `options` may set the task's reset ranges."""
-        super().reset(seed=seed)
+        super().reset(seed=check_seed(seed))  # ValueError before anything changes
         if seed is None and self.vec._state is None:
             seed = int(self.np_random.integers(2**31))
         obs, info = self.vec.reset(seed=seed, options=options)

@@ -10,11 +10,12 @@ import jax.numpy as jnp
 import numpy as np
 from gymnasium import spaces
 
-from crazyflow_envs import transfer
+from crazyflow_envs import seeding, transfer
 from crazyflow_envs.actions import ACTION_SIZE, ActionScale
 from crazyflow_envs.swarm import core
 from crazyflow_envs.swarm.formation import shape_id
 from crazyflow_envs.swarm.observe import obs_space
+from crazyflow_envs.seeding import from_host, to_host
 from sim import Control, Dynamics, Sim
 from sim.params import drone_geometry, drone_table
 
@@ -102,6 +103,7 @@ class BatchedSwarmEnv:
         device: str = "cpu", devices: int | list | None = None, step_kernel: str = "auto",
         seed: int | None = None,
     ) -> None:  # fmt: skip
+        self._init_args = {k: v for k, v in locals().items() if k not in ("self", "__class__")}
         self.num_worlds = _positive_int(num_worlds, "num_worlds")
         self.n_drones = _positive_int(n_drones, "n_drones")
         n_neighbors = _positive_int(n_neighbors, "n_neighbors")
@@ -163,20 +165,19 @@ class BatchedSwarmEnv:
         Unknown option keys are ignored with a warning (PettingZoo's API test passes a dummy key).
         """
         self._check_open()
+        # Everything is checked before anything changes: a refused reset leaves the env as it was.
+        seed = seeding.check_seed(seed)
         options = dict(options or {})
+        shape = shape_id(options["formation"]) if "formation" in options else self._shape_option
+        spacing = spacing_range(options["spacing"]) if "spacing" in options else self._spacing
         unknown = sorted(set(options) - set(RESET_OPTIONS))
         if unknown:
             warnings.warn(f"reset options {unknown} are ignored; known options: {list(RESET_OPTIONS)}", stacklevel=2)
-        if "formation" in options:
-            self._shape_option = shape_id(options["formation"])
-        if "spacing" in options:
-            self._spacing = spacing_range(options["spacing"])
+        self._shape_option, self._spacing = shape, spacing
         if seed is None and self._state is None:
             seed = self._seed if self._seed is not None else int(np.random.SeedSequence().generate_state(1)[0] >> 1)
         if seed is not None:
-            if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
-                raise ValueError(f"seed must be an integer or None, got {seed!r}")
-            self.sim.seed(int(seed))
+            seeding.seed_sim(self.sim, seed)
             self._state = core.init_state(self.cfg, self.sim.data, self._shape_option, self._spacing)
         dtype = self._state.spacing_range.dtype
         self._state = self._state.replace(
@@ -218,10 +219,13 @@ class BatchedSwarmEnv:
             raise RuntimeError("call reset() first")
         return self._state
 
-    def render(self, world: int = 0, width: int = 640, height: int = 480) -> np.ndarray:
-        """(height, width, 3) uint8 RGB image of world `world` through the sim's MuJoCo renderer."""
+    def render(self, world: int = 0, width: int = 640, height: int = 480, mode: str = "rgb_array") -> np.ndarray | None:
+        """(height, width, 3) uint8 RGB image of world `world` through the sim's MuJoCo renderer.
+
+        `mode="human"` draws it in the sim's viewer window instead and returns None.
+        """
         self._check_open()
-        return self.sim.render(mode="rgb_array", width=width, height=height, world=world)
+        return self.sim.render(mode=mode, width=width, height=height, world=world)
 
     def close(self) -> None:
         """Release the sim; the env cannot be used afterwards."""
@@ -232,3 +236,23 @@ class BatchedSwarmEnv:
     def _check_open(self) -> None:
         if self._closed:
             raise RuntimeError("this env was closed; create a new one")
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Constructor arguments, state and options (jitted code and devices are rebuilt on unpickling)."""
+        running = not self._closed and self._state is not None
+        return {
+            "init": self._init_args, "options": (self._shape_option, self._spacing), "closed": self._closed,
+            "state": to_host(self._state) if running else None,
+            "default": to_host(self.sim.default_data) if running else None,
+        }  # fmt: skip
+
+    def __setstate__(self, saved: dict[str, Any]) -> None:
+        """Rebuild the env in this process and put the saved state on its device(s)."""
+        BatchedSwarmEnv.__init__(self, **saved["init"])
+        self._shape_option, self._spacing = saved["options"]
+        if saved["state"] is not None:
+            self.sim.default_data = self.sim._place(from_host(saved["default"]))
+            self._state = self.sim._place(from_host(saved["state"]))
+            self.sim.data = self._state.sim
+        if saved["closed"]:
+            self.close()

@@ -67,26 +67,44 @@ class SwarmEnv(pettingzoo.ParallelEnv):
         left are ignored. Non-finite entries make that agent hover (action 0) and set
         `infos[agent]["action_nonfinite"]`; out-of-range values are clipped. No other agent is affected.
 
+    After the episode:
+        Once every agent has left (`agents` is empty), `step` returns five empty dicts without
+        advancing the sim, as PettingZoo's own converted envs do (SuperSuit's `black_death_v3`
+        steps on); call `reset()` for a new episode.
+
     Env arguments:
-        n_drones (default 8), render_mode (None or "rgb_array"), and every keyword of
-        `BatchedSwarmEnv` except `num_worlds` and `autoreset`. `reset(options=...)` takes
-        "formation" and "spacing".
+        n_drones (default 8), render_mode (None, "rgb_array" or "human": a viewer window drawn at
+        every step and reset), max_cycles (PettingZoo's episode length in steps; instead of
+        `max_episode_time`), and every keyword of `BatchedSwarmEnv` except `num_worlds` and
+        `autoreset`. `reset(options=...)` takes "formation" and "spacing"; bad values are refused
+        before anything changes.
 
     """
 
-    metadata = {"name": "drone_swarm_v0", "render_modes": ["rgb_array"], "render_fps": 50, "is_parallelizable": True}
+    metadata = {
+        "name": "drone_swarm_v0", "render_modes": ["rgb_array", "human"], "render_fps": 50, "is_parallelizable": True,
+    }  # fmt: skip
 
-    def __init__(self, n_drones: int = 8, render_mode: str | None = None, **kwargs: Any) -> None:  # noqa: ANN401
+    def __init__(
+        self, n_drones: int = 8, render_mode: str | None = None, max_cycles: int | None = None, **kwargs: Any
+    ) -> None:  # noqa: ANN401
         for key in ("num_worlds", "autoreset"):
             if key in kwargs:
                 raise ValueError(f"{key} cannot be set for SwarmEnv; use BatchedSwarmEnv for batches")
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+        if max_cycles is not None:
+            if "max_episode_time" in kwargs:
+                raise ValueError("give max_cycles [steps] or max_episode_time [s], not both")
+            if isinstance(max_cycles, bool) or not isinstance(max_cycles, (int, np.integer)) or max_cycles < 1:
+                raise ValueError(f"max_cycles must be an integer >= 1, got {max_cycles!r}")
+            kwargs["max_episode_time"] = int(max_cycles) / kwargs.get("freq", 50)
         self.batch = BatchedSwarmEnv(1, n_drones, autoreset=False, **kwargs)
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": self.batch.freq}
         self.possible_agents = [f"drone_{i}" for i in range(self.batch.n_drones)]
         self.agents: list[str] = []
+        self._started = False  # reset() was called
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
         # One space object per agent, created once: seeding one agent's space must not touch another's.
         self.observation_spaces = {a: _copy_box(self.batch.single_observation_space) for a in self.possible_agents}
@@ -108,12 +126,17 @@ class SwarmEnv(pettingzoo.ParallelEnv):
         """Start an episode: every agent back; returns (observations, infos) of all agents."""
         obs, _ = self.batch.reset(seed=seed, options=options)
         self.agents = list(self.possible_agents)
+        self._started = True
+        self._render_human()
         return {a: obs[0, i] for a, i in self._index.items()}, {a: {} for a in self.agents}
 
     def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
         """Step every live agent; returns observations, rewards, terminations, truncations, infos."""
-        if not self.agents:
-            raise RuntimeError("no agent is left in the episode (or reset() was not called); call reset()")
+        if not self._started:
+            raise RuntimeError("call reset() before step()")
+        if not self.agents:  # PettingZoo's convention once every agent is done: nothing left to step
+            self._action_array(actions)
+            return {}, {}, {}, {}, {}
         obs, reward, terminated, truncated, info = self.batch.step(self._action_array(actions))
         live = self.agents
         idx = [self._index[a] for a in live]
@@ -137,6 +160,7 @@ class SwarmEnv(pettingzoo.ParallelEnv):
             infos,
         )
         self.agents = [a for a in live if not (out[2][a] or out[3][a])]
+        self._render_human()
         return out
 
     def _action_array(self, actions: Any) -> np.ndarray:  # noqa: ANN401
@@ -172,10 +196,15 @@ class SwarmEnv(pettingzoo.ParallelEnv):
         return np.clip(flat, self.state_space.low, self.state_space.high)
 
     def render(self) -> np.ndarray | None:
-        """(480, 640, 3) uint8 RGB image of the swarm (render_mode="rgb_array"), else None."""
+        """(480, 640, 3) uint8 RGB image of the swarm (render_mode="rgb_array"); the viewer in "human" mode."""
         if self.render_mode is None:
             return None
-        return self.batch.render()
+        return self.batch.render(mode=self.render_mode)
+
+    def _render_human(self) -> None:
+        # PettingZoo's (and Gymnasium's) convention: a "human" env draws itself at every step and reset.
+        if self.render_mode == "human":
+            self.render()
 
     def close(self) -> None:
         """Release the sim."""

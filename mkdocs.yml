@@ -93,6 +93,7 @@ nav:
       - DroneFigureEightTrajectory-v0: tasks/figure_eight.md
   - Swarm: swarm.md
   - Training with Hydra: training.md
+  - Use with your RL library: rl-libraries.md
   - Inspecting rollouts with rerun: rerun.md
   - Benchmarks: benchmarks.md
   - Reliability: reliability.md

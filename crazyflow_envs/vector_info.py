@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import jax
 import numpy as np
 from gymnasium import spaces
 from gymnasium.vector.utils import concatenate, create_empty_array
@@ -54,6 +55,15 @@ def stacked_final_obs(info: dict[str, Any], space: spaces.Space) -> np.ndarray |
 
 def _first_of(batch: Any) -> Any:  # noqa: ANN401
     return {k: _first_of(v) for k, v in batch.items()} if isinstance(batch, dict) else batch[0]
+
+
+def per_env_lists(tree: Any) -> Any:  # noqa: ANN401
+    """`tree` with every object array (such as `final_obs`) turned into a list, so that its entries are pytree leaves."""
+
+    def expand(x: Any) -> Any:  # noqa: ANN401
+        return list(x) if isinstance(x, np.ndarray) and x.dtype == object else x
+
+    return jax.tree.map(expand, tree)
 
 
 def read_only(mask: Any) -> Any:  # noqa: ANN401

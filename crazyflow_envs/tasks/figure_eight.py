@@ -113,6 +113,9 @@ class FigureEightEnv(DroneVecEnv):
     Observation space:
         Dict: `pos`, `quat`, `vel`, `ang_vel`, and `local_samples` (3 x n_samples: the reference
         at t, t + 0.1 s, ..., minus pos, m).
+        With `obs_mode="box"`: Box (13 + 3 n_samples,) float32, slices (also in `env.obs_slices`;
+        here for the default n_samples=10): ang_vel 0:3 [rad/s], local_samples 3:33 [m] (x, y, z
+        of each sample in turn), pos 33:36 [m], quat 36:40, vel 40:43 [m/s].
 
     Reward terms:
         Weights in parentheses; override them with `reward_weights`.

@@ -117,6 +117,8 @@ class LandingEnv(DroneVecEnv):
 
     Observation space:
         Dict: `pos`, `quat`, `vel`, `ang_vel`, and `difference_to_goal` (3, pad - pos, m).
+        With `obs_mode="box"`: Box (16,) float32, slices (also in `env.obs_slices`): ang_vel 0:3
+        [rad/s], difference_to_goal 3:6 [m], pos 6:9 [m], quat 9:13, vel 13:16 [m/s].
 
     Reward terms:
         Weights in parentheses; override them with `reward_weights`.

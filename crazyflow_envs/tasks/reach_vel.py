@@ -101,6 +101,8 @@ class ReachVelEnv(DroneVecEnv):
     Observation space:
         Dict: `pos`, `quat`, `vel`, `ang_vel` as `ReachPosEnv`, and `difference_to_target_vel`
         (3, target - vel, m/s).
+        With `obs_mode="box"`: Box (16,) float32, slices (also in `env.obs_slices`): ang_vel 0:3
+        [rad/s], difference_to_target_vel 3:6 [m/s], pos 6:9 [m], quat 9:13, vel 13:16 [m/s].
 
     Reward terms:
         Weights in parentheses; override them with `reward_weights`.

@@ -268,3 +268,47 @@ def test_box_observations_pass_check_env(env_id):
         warnings.simplefilter("error")
         check_env(env, skip_render_check=True)
     assert set(env.vec.obs_slices) == set(gymnasium.make_vec(env_id, num_envs=1).single_observation_space.spaces)
+
+
+@pytest.mark.parametrize("env_id", list(crazyflow_envs.ENV_IDS))
+def test_env_card_states_the_box_layout(env_id):
+    import re
+
+    env = gymnasium.make_vec(env_id, num_envs=1, obs_mode="box").unwrapped
+    card = " ".join(type(env).__doc__.split())
+    stated = card[card.index('obs_mode="box"'):card.index("Reward terms")]
+    layout = {name: slice(int(a), int(b)) for name, a, b in re.findall(r"(\w+) (\d+):(\d+)", stated)}
+    assert layout == env.obs_slices
+    env.close()
+
+
+def _wrapped_chain(vectorization_mode: str) -> gymnasium.vector.VectorEnv:
+    from gymnasium.wrappers import vector as vw
+
+    env = gymnasium.make_vec("DroneReachPos-v0", num_envs=N, vectorization_mode=vectorization_mode,
+                             max_episode_time=0.06)  # fmt: skip
+    env = vw.FlattenObservation(env)
+    env = vw.NormalizeObservation(env)
+    env = vw.NormalizeReward(env)
+    env = vw.RescaleAction(env, min_action=-2.0, max_action=2.0)
+    return vw.RecordEpisodeStatistics(env)
+
+
+@pytest.mark.parametrize("vectorization_mode", ["vector_entry_point", "sync"])
+def test_gymnasium_vector_wrapper_chain_keeps_every_mask(vectorization_mode):
+    env = _wrapped_chain(vectorization_mode)
+    obs, _ = env.reset(seed=0)
+    assert env.observation_space.contains(obs) or obs.shape == env.observation_space.shape
+    ended = np.zeros(N, bool)
+    for _ in range(5):  # two episode ends (3 steps each, then the NextStep reset)
+        was_done = ended
+        obs, reward, term, trunc, info = env.step(np.zeros((N, 4), np.float32))
+        assert obs.shape == (N, 16) and np.all(np.isfinite(obs)) and np.all(np.isfinite(reward))
+        ended = term | trunc
+        step_info = {k: v for k, v in info.items() if k not in ("episode", "_episode")}
+        if step_info or not was_done.all():  # SyncVectorEnv leaves out keys no env reports
+            _assert_masked(step_info, ~was_done)
+        np.testing.assert_array_equal(info.get("_episode", np.zeros(N, bool)), ended)
+        if ended.any():
+            _assert_masked(info["episode"], ended, "episode")
+    env.close()

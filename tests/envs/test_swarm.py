@@ -157,7 +157,7 @@ def test_nan_action_hovers_that_agent_only_and_dead_agents_actions_are_ignored()
     jax.tree.map(np.testing.assert_array_equal, a, b)
 
 
-def test_step_before_reset_and_after_the_episode_raises():
+def test_step_before_reset_raises_and_after_the_episode_returns_nothing():
     env = parallel_env(n_drones=2, max_episode_time=0.1)
     with pytest.raises(RuntimeError, match="reset"):
         env.step({})
@@ -165,8 +165,7 @@ def test_step_before_reset_and_after_the_episode_raises():
     for _ in range(5):
         env.step(zero_actions(env))
     assert not env.agents
-    with pytest.raises(RuntimeError, match="reset"):
-        env.step({})
+    assert env.step({}) == ({}, {}, {}, {}, {})  # PettingZoo's convention (SuperSuit's black_death steps on)
 
 
 def test_bad_arguments_and_options():

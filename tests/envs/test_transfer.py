@@ -12,6 +12,7 @@ import pytest
 
 import crazyflow_envs  # noqa: F401
 from crazyflow_envs import transfer
+from crazyflow_envs.vector_info import per_env_lists
 from crazyflow_envs.swarm import BatchedSwarmEnv
 
 
@@ -53,7 +54,7 @@ def test_numpy_outputs_equal_the_jax_outputs(mode, n):
     for _ in range(steps):
         a = rng.uniform(-1, 1, (n, 4)).astype(np.float32)
         a[falling, 3] = -1.0
-        ours, ref = numpy_env.step(a), jax.device_get(jax_env.step(a))
+        ours, ref = per_env_lists(numpy_env.step(a)), jax.device_get(per_env_lists(jax_env.step(a)))
         assert jax.tree.structure(ours) == jax.tree.structure(ref)
         for x, y in zip(jax.tree.leaves(ours), jax.tree.leaves(ref), strict=True):
             assert isinstance(x, np.ndarray) and x.dtype == y.dtype and x.shape == y.shape

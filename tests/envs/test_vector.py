@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import crazyflow_envs  # noqa: F401
+from crazyflow_envs.vector_info import per_env_lists
 
 N = 4
 
@@ -71,7 +72,7 @@ def test_same_step_autoreset_puts_final_obs_in_info():
     prev_pos = obs["pos"]
     obs, reward, term, trunc, info = env.step(zero)
     assert trunc.all() and info["_final_obs"].all()
-    final_pos = info["final_obs"]["pos"]
+    final_pos = np.stack([f["pos"] for f in info["final_obs"]])  # one observation per env, as SyncVectorEnv
     # The final observation continues the trajectory; the returned one is a fresh reset.
     assert np.all(np.linalg.norm(final_pos - prev_pos, axis=-1) < 0.2)
     assert not np.allclose(obs["pos"], final_pos)
@@ -86,8 +87,8 @@ def test_reward_of_ending_step_is_computed_before_reset():
     for _ in range(5):
         _, reward, _, trunc, info = env.step(zero)
     goal = env.unwrapped.state.task["goal"]  # already the new episode's goal
-    final = info["final_obs"]
-    dist_final = np.linalg.norm(final["difference_to_goal"], axis=-1)
+    final = np.stack([f["difference_to_goal"] for f in info["final_obs"]])  # every env ended here
+    dist_final = np.linalg.norm(final, axis=-1)
     np.testing.assert_allclose(info["final_info"]["reward_terms"]["distance"], np.exp(-2 * dist_final), rtol=1e-4)
     assert goal.shape == (N, 3)
 
@@ -102,7 +103,7 @@ def test_same_seed_same_1000_step_trajectory(mode):
 
     a, b = run(), run()
     for x, y in zip(a, b, strict=False):
-        for lx, ly in zip(jax.tree.leaves(x), jax.tree.leaves(y), strict=False):
+        for lx, ly in zip(jax.tree.leaves(per_env_lists(x)), jax.tree.leaves(per_env_lists(y)), strict=True):
             np.testing.assert_array_equal(lx, ly)
 
 

@@ -8,6 +8,7 @@ import pytest
 from gymnasium.wrappers.vector import FilterObservation, FlattenObservation
 
 import crazyflow_envs  # noqa: F401
+from crazyflow_envs.vector_info import without_masks
 from crazyflow_envs.wrappers import (
     ActionRatePenalty,
     BodyFrameObservation,
@@ -68,8 +69,9 @@ def test_history_stacks_and_restarts_at_episode_boundaries():
         if mode == "NextStep":
             obs, *_ = env.step(a)  # the reset step
         else:
-            assert info["final_obs"].shape == obs.shape
-            np.testing.assert_array_equal(info["final_obs"][:, -4:], a)
+            final = np.stack(info["final_obs"])  # one entry per env (every env ended here)
+            assert final.shape == obs.shape
+            np.testing.assert_array_equal(final[:, -4:], a)
         # The returned observation starts an episode: its action history is all zeros again.
         assert np.all(obs[:, 3 * d :] == 0)
         np.testing.assert_array_equal(obs[:, :d], obs[:, 2 * d : 3 * d])
@@ -82,7 +84,7 @@ def test_reward_term_weights_reweight():
     env.reset(seed=0)
     _, reward, _, _, info = env.step(np.zeros((N, 4), np.float32))
     w = env.weights
-    expected = sum(w[k] * v for k, v in info["reward_terms"].items())
+    expected = sum(w[k] * v for k, v in without_masks(info["reward_terms"]).items())
     np.testing.assert_allclose(reward, expected, rtol=1e-6)
     assert w["precision"] == 0.0
     with pytest.raises(ValueError, match="unknown reward terms"):
@@ -118,4 +120,4 @@ def test_flatten_dict_matches_gymnasium_order_and_flattens_final_obs():
     env.reset(seed=0)
     env.step(np.zeros((N, 4), np.float32))
     obs, _, _, trunc, info = env.step(np.zeros((N, 4), np.float32))
-    assert trunc.all() and info["final_obs"].shape == obs.shape
+    assert trunc.all() and np.stack(info["final_obs"]).shape == obs.shape

@@ -14,8 +14,8 @@ from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
 from crazyflow_envs import core, seeding, transfer, vector_info
-from crazyflow_envs.seeding import from_host, to_host
 from crazyflow_envs.actions import ACTION_SIZE, ActionScale
+from crazyflow_envs.seeding import from_host, to_host
 from crazyflow_envs.tasks.task import Task, base_obs_space
 from sim import Control, Dynamics, Sim
 from sim import randomize as sim_randomize
@@ -393,7 +393,6 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
             self._set_state(self.sim._place(from_host(saved["state"])))
         if saved["closed"]:
             self.close()
-
 
     # Functional access -------------------------------------------------------------------------
 

@@ -73,7 +73,7 @@ def observe(cfg: EnvConfig, state: EnvState) -> dict[str, jax.Array]:
 
 
 def obs_slices(space: spaces.Dict) -> dict[str, slice]:
-    """name -> slice of each entry of a Dict observation space in its flat (obs_mode="box") form."""
+    """Name -> slice of each entry of a Dict observation space in its flat (obs_mode="box") form."""
     out, start = {}, 0
     for name, sub in space.spaces.items():  # a Dict keeps its keys sorted, as `observe` concatenates them
         out[name] = slice(start, start + int(np.prod(sub.shape)))

@@ -169,9 +169,10 @@ class RecordRollout(VectorWrapper, _EpisodeLog):
             self._start(term | trunc)
         self._pending = term | trunc
         if self._steps % self.every == 0:
+            terms = without_masks(info["reward_terms"])
             frame = {"action": np.asarray(actions, np.float64)[self._idx].reshape(len(self._idx), -1, 4),
                      "reward": _numpy(reward, self._idx), "is_success": success,
-                     "reward_terms": {k: _numpy(v, self._idx) for k, v in without_masks(info["reward_terms"]).items()}}  # fmt: skip
+                     "reward_terms": {k: _numpy(v, self._idx) for k, v in terms.items()}}  # fmt: skip
             self._log_env(frame)
         return out
 

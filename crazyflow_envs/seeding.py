@@ -1,4 +1,4 @@
-"""Seeds as Gymnasium documents them (any non-negative Python int) reduced to the sim's JAX key; env state to and from the host."""
+"""Any non-negative int seed (as Gymnasium documents) reduced to the sim's JAX key; env state to and from the host."""
 
 from __future__ import annotations
 
@@ -28,6 +28,7 @@ def seed_sim(sim: Any, seed: int) -> None:  # noqa: ANN401
     those (seeds below 2**32 keep their key) and every further 32-bit piece is folded into the
     key: different seeds give different streams however large they are.
     """
+    assert seed >= 0, seed  # callers pass seeds through `check_seed`
     sim.seed(seed & _WORD)
     rest = seed >> 32
     if not rest:
@@ -43,6 +44,7 @@ def seed_sim(sim: Any, seed: int) -> None:  # noqa: ANN401
 
 def to_host(tree: Any) -> Any:  # noqa: ANN401
     """NumPy copy of a pytree; typed PRNG keys travel as their raw key data."""
+
     def get(x: Any) -> Any:  # noqa: ANN401
         if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
             return _KeyData(np.asarray(jax.random.key_data(x)), str(jax.random.key_impl(x)))
@@ -53,6 +55,7 @@ def to_host(tree: Any) -> Any:  # noqa: ANN401
 
 def from_host(tree: Any) -> Any:  # noqa: ANN401
     """Inverse of `to_host` (JAX arrays on the default device)."""
+
     def put(x: Any) -> Any:  # noqa: ANN401
         if isinstance(x, _KeyData):
             return jax.random.wrap_key_data(x.data, impl=x.impl)

@@ -58,7 +58,7 @@ def _first_of(batch: Any) -> Any:  # noqa: ANN401
 
 
 def per_env_lists(tree: Any) -> Any:  # noqa: ANN401
-    """`tree` with every object array (such as `final_obs`) turned into a list, so that its entries are pytree leaves."""
+    """`tree` with every object array (such as `final_obs`) turned into a list: its entries become pytree leaves."""
 
     def expand(x: Any) -> Any:  # noqa: ANN401
         return list(x) if isinstance(x, np.ndarray) and x.dtype == object else x

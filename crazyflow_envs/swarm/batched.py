@@ -12,10 +12,10 @@ from gymnasium import spaces
 
 from crazyflow_envs import seeding, transfer
 from crazyflow_envs.actions import ACTION_SIZE, ActionScale
+from crazyflow_envs.seeding import from_host, to_host
 from crazyflow_envs.swarm import core
 from crazyflow_envs.swarm.formation import shape_id
 from crazyflow_envs.swarm.observe import obs_space
-from crazyflow_envs.seeding import from_host, to_host
 from sim import Control, Dynamics, Sim
 from sim.params import drone_geometry, drone_table
 
@@ -150,7 +150,7 @@ class BatchedSwarmEnv:
         self._step_fn = core.compiled_packed_step(self.cfg)
         self._reset_fn = core.compiled_reset(self.cfg)
         self._state: core.SwarmState | None = None
-        self._seed = seed
+        self._seed = seeding.check_seed(seed)
         self.render_mode = "rgb_array"  # render() always returns an image
         self._closed = False
 

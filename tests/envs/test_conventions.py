@@ -1,4 +1,4 @@
-"""The envs follow the conventions RL libraries rely on (Gymnasium vector info, keywords, seeds, pickling, PettingZoo)."""
+"""The conventions RL libraries rely on: Gymnasium vector info, keywords, seeds, pickling, PettingZoo."""
 
 from __future__ import annotations
 
@@ -276,7 +276,7 @@ def test_env_card_states_the_box_layout(env_id):
 
     env = gymnasium.make_vec(env_id, num_envs=1, obs_mode="box").unwrapped
     card = " ".join(type(env).__doc__.split())
-    stated = card[card.index('obs_mode="box"'):card.index("Reward terms")]
+    stated = card[card.index('obs_mode="box"') : card.index("Reward terms")]
     layout = {name: slice(int(a), int(b)) for name, a, b in re.findall(r"(\w+) (\d+):(\d+)", stated)}
     assert layout == env.obs_slices
     env.close()

@@ -12,8 +12,8 @@ import pytest
 
 import crazyflow_envs  # noqa: F401
 from crazyflow_envs import transfer
-from crazyflow_envs.vector_info import per_env_lists
 from crazyflow_envs.swarm import BatchedSwarmEnv
+from crazyflow_envs.vector_info import per_env_lists
 
 
 def test_pack_unpack_round_trip_keeps_values_shapes_and_dtypes():

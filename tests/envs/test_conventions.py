@@ -290,7 +290,7 @@ def _wrapped_chain(vectorization_mode: str) -> gymnasium.vector.VectorEnv:
     env = vw.FlattenObservation(env)
     env = vw.NormalizeObservation(env)
     env = vw.NormalizeReward(env)
-    env = vw.RescaleAction(env, min_action=-2.0, max_action=2.0)
+    env = vw.RescaleAction(env, min_action=np.float32(-2.0), max_action=np.float32(2.0))
     return vw.RecordEpisodeStatistics(env)
 
 
@@ -308,7 +308,8 @@ def test_gymnasium_vector_wrapper_chain_keeps_every_mask(vectorization_mode):
         step_info = {k: v for k, v in info.items() if k not in ("episode", "_episode")}
         if step_info or not was_done.all():  # SyncVectorEnv leaves out keys no env reports
             _assert_masked(step_info, ~was_done)
+        # RecordEpisodeStatistics' own entry: masked by the envs that ended (its r/l/t carry no masks).
         np.testing.assert_array_equal(info.get("_episode", np.zeros(N, bool)), ended)
         if ended.any():
-            _assert_masked(info["episode"], ended, "episode")
+            assert np.all(info["episode"]["l"][ended] == 3)
     env.close()

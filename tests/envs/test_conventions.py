@@ -259,6 +259,17 @@ def test_box_observations_layout_and_checker():
         np.testing.assert_array_equal(flat[i], gymnasium.spaces.flatten(ref.single_observation_space, single))
 
 
+@pytest.mark.parametrize("vectorization_mode", ["vector_entry_point", "sync"])
+def test_box_observations_in_both_vectorization_modes(vectorization_mode):
+    env = gymnasium.make_vec("DroneReachPos-v0", num_envs=N, vectorization_mode=vectorization_mode, obs_mode="box")
+    obs, _ = env.reset(seed=0)
+    assert env.single_observation_space.shape == (16,) and env.observation_space.contains(obs)
+    for _ in range(4):
+        obs = env.step(ZERO)[0]
+        assert env.observation_space.contains(obs)
+    env.close()
+
+
 @pytest.mark.parametrize("env_id", list(crazyflow_envs.ENV_IDS))
 def test_box_observations_pass_check_env(env_id):
     import warnings

@@ -13,6 +13,7 @@ import crazyflow_envs  # noqa: F401
 from crazyflow_envs import record, recorder
 from crazyflow_envs.record import RecordRollout
 from crazyflow_envs.tasks.figure_eight import figure_eight
+from crazyflow_envs.vector_info import without_masks
 
 pytest.importorskip("rerun")
 from rerun.chunk import RrdReader  # noqa: E402
@@ -63,7 +64,7 @@ def run(env, rec_path, steps, worlds, seed=0, **kwargs):
         for k, v in (("action", action), ("reward", reward), ("term", term), ("trunc", trunc),
                      ("success", info["is_success"]), ("pos", np.asarray(base.sim.data.states.pos)),
                      ("quat", np.asarray(base.sim.data.states.quat)), ("task", base.state.task),
-                     ("terms", info["reward_terms"])):  # fmt: skip
+                     ("terms", without_masks(info["reward_terms"]))):  # fmt: skip
             log[k].append(v)
     rec.close()
     return log

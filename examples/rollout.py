@@ -13,6 +13,7 @@ import numpy as np
 
 import crazyflow_envs  # noqa: F401  (registers the Drone*-v0 ids)
 from crazyflow_envs.policies import make_policy
+from crazyflow_envs.vector_info import without_masks
 
 
 def main(num_envs: int = 16, steps: int = 250, seed: int = 0) -> dict[str, float]:
@@ -30,7 +31,8 @@ def main(num_envs: int = 16, steps: int = 250, seed: int = 0) -> dict[str, float
             obs, reward, terminated, truncated, info = env.step(policy(obs))
             returns += reward
             crashes += int(np.sum(info["crashed"]))
-        terms = {k: round(float(np.mean(v)), 3) for k, v in info["reward_terms"].items()}
+        # Each info key has a Gymnasium `_key` mask beside it; `without_masks` leaves the terms.
+        terms = {k: round(float(np.mean(v)), 3) for k, v in without_masks(info["reward_terms"]).items()}
         print(f"{name:>6}: mean return {returns.mean():8.2f}, crashes {crashes}, last reward terms {terms}")
         results[name] = float(returns.mean())
     env.close()

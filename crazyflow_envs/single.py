@@ -9,6 +9,8 @@ import jax
 import numpy as np
 
 from crazyflow_envs.base import DroneVecEnv
+from crazyflow_envs.seeding import check_seed
+from crazyflow_envs.vector_info import strip_masks
 
 
 def _first(tree: Any) -> Any:  # noqa: ANN401
@@ -42,7 +44,7 @@ class SingleDroneEnv(gymnasium.Env):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict]:
         """Start an episode; `options` may set the task's reset ranges."""
-        super().reset(seed=seed)
+        super().reset(seed=check_seed(seed))  # ValueError before anything changes
         if seed is None and self.vec._state is None:
             seed = int(self.np_random.integers(2**31))
         obs, info = self.vec.reset(seed=seed, options=options)
@@ -54,7 +56,7 @@ class SingleDroneEnv(gymnasium.Env):
         if arr.shape != self.action_space.shape:
             raise ValueError(f"action must have shape {self.action_space.shape}, got {arr.shape}")
         obs, reward, terminated, truncated, info = self.vec.step(arr[None])
-        return _first(obs), float(reward[0]), bool(terminated[0]), bool(truncated[0]), _first(info)
+        return _first(obs), float(reward[0]), bool(terminated[0]), bool(truncated[0]), _first(strip_masks(info))
 
     def render(self) -> np.ndarray | None:
         """RGB image (render_mode="rgb_array")."""

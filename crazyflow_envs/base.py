@@ -19,7 +19,7 @@ from crazyflow_envs.seeding import from_host, to_host
 from crazyflow_envs.tasks.task import Task, base_obs_space
 from sim import Control, Dynamics, Sim
 from sim import randomize as sim_randomize
-from sim.models import check_dynamics, dynamics_model
+from sim.models import check_dynamics, dynamics_model, in_hover
 from sim.packed_step import PackedSpec
 
 _RANDOMIZERS = {
@@ -140,6 +140,8 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
         )  # fmt: skip
         # One device unless asked: an env step's many small outputs cost a buffer per shard, and at 1024 envs
         # on two CPU cores the split was 18 % slower at one substep (BENCHMARKS.md, "Both cores").
+        # Episodes start in the air: the rotors already turn at hover (rotor speeds, or the lagged thrust).
+        self.sim.default_data = in_hover(self.sim.default_data, self.sim.dynamics)
         self._add_randomizers(randomize_params or {})
         self.cfg = core.EnvConfig(
             task=task,
@@ -229,7 +231,7 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
         if seed is not None:
             self._np_random, self._np_random_seed = gymnasium.utils.seeding.np_random(seed)
         if self._state is None or seed is not None:
-            seeding.seed_sim(self.sim, seed if seed is not None else int(self.np_random.integers(2**31)))
+            self.sim.seed(seed if seed is not None else int(self.np_random.integers(2**31)))
             self._set_state(core.init_state(self.cfg, self.sim.data, self._ranges))
             mask = self._reset_mask(None)
         state, obs = self._reset_fn(self.state.replace(ranges=self._ranges), self.sim.default_data, mask)

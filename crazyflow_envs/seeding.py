@@ -1,4 +1,4 @@
-"""Any non-negative int seed (as Gymnasium documents) reduced to the sim's JAX key; env state to and from the host."""
+"""Seeds as Gymnasium documents them (any non-negative int, or None); env state to and from the host."""
 
 from __future__ import annotations
 
@@ -9,37 +9,20 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-_WORD = 0xFFFFFFFF
+from sim import config as sim_config
 
 
 def check_seed(seed: Any) -> int | None:  # noqa: ANN401
-    """`seed` as a Python int (or None); ValueError for anything but a non-negative integer."""
+    """`seed` as a Python int (or None); ValueError for anything but a non-negative integer.
+
+    Any size: `Sim.seed` folds every 32-bit word of a large seed into the key (`sim.state.seed_key`).
+    """
     if seed is None:
         return None
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ValueError(f"seed must be a non-negative integer or None, got {seed!r}")
-    return int(seed)
-
-
-def seed_sim(sim: Any, seed: int) -> None:  # noqa: ANN401
-    """Restart `sim`'s random stream from any non-negative int.
-
-    `jax.random.key` keeps only the low 32 bits of a seed without x64, so the sim is seeded with
-    those (seeds below 2**32 keep their key) and every further 32-bit piece is folded into the
-    key: different seeds give different streams however large they are.
-    """
-    assert seed >= 0, seed  # callers pass seeds through `check_seed`
-    sim.seed(seed & _WORD)
-    rest = seed >> 32
-    if not rest:
-        return
-    key = sim.data.core.rng_key
-    while rest:
-        key = jax.random.fold_in(key, np.uint32(rest & _WORD))
-        rest >>= 32
-    key = sim._place(key)
-    sim.data = sim.data.replace(core=sim.data.core.replace(rng_key=key))
-    sim.default_data = sim.default_data.replace(core=sim.default_data.core.replace(rng_key=key))
+    try:
+        return sim_config.check_seed(seed, "seed")
+    except ValueError:
+        raise ValueError(f"seed must be a non-negative integer or None, got {seed!r}") from None
 
 
 def to_host(tree: Any) -> Any:  # noqa: ANN401

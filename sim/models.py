@@ -26,6 +26,7 @@ import jax.numpy as jnp
 from sim import dynamics as dyn
 from sim.config import ROTOR_LEVEL_CONTROLS, ConfigError, Control, Dynamics
 from sim.params import SimParams, rpm_for_thrust
+from sim.state import SimData
 
 
 def weight(params: SimParams) -> jax.Array:
@@ -130,6 +131,12 @@ def check_dynamics(name: object) -> Dynamics | str:
     """`name` as `Sim.dynamics` keeps it: a `Dynamics` member for a built-in model, else its name."""
     model = dynamics_model(name)
     return Dynamics(model.name) if model.name in Dynamics.__members__ else model.name
+
+
+def in_hover(data: SimData, dynamics: Dynamics | str) -> SimData:
+    """`data` with every drone's rotor state at hover, for starts in the air instead of from rest."""
+    rotor = dynamics_model(dynamics).hover_rotor_state(data.params).astype(data.states.rotor_vel.dtype)
+    return data.replace(states=data.states.replace(rotor_vel=rotor))
 
 
 def used_stages(control: Control, dynamics: Dynamics | str) -> tuple[Control, ...]:

@@ -17,7 +17,7 @@ from crazyflow_envs.swarm import core
 from crazyflow_envs.swarm.formation import shape_id
 from crazyflow_envs.swarm.observe import obs_space
 from sim import Control, Dynamics, Sim
-from sim.models import dynamics_model
+from sim.models import dynamics_model, in_hover
 from sim.params import drone_geometry, drone_table
 
 #: Keys `reset(options=...)` understands.
@@ -125,6 +125,8 @@ class BatchedSwarmEnv:
         )  # fmt: skip
         # One device unless asked: an env step's many small outputs cost a buffer per shard, and at 1024 envs
         # on two CPU cores the split was 18 % slower at one substep (BENCHMARKS.md, "Both cores").
+        # Episodes start in the air: the rotors already turn at hover (rotor speeds, or the lagged thrust).
+        self.sim.default_data = in_hover(self.sim.default_data, self.sim.dynamics)
         weights = dict(core.DEFAULT_WEIGHTS)
         for k, v in (reward_weights or {}).items():
             if k not in weights:
@@ -178,7 +180,7 @@ class BatchedSwarmEnv:
         if seed is None and self._state is None:
             seed = self._seed if self._seed is not None else int(np.random.SeedSequence().generate_state(1)[0] >> 1)
         if seed is not None:
-            seeding.seed_sim(self.sim, seed)
+            self.sim.seed(seed)
             self._state = core.init_state(self.cfg, self.sim.data, self._shape_option, self._spacing)
         dtype = self._state.spacing_range.dtype
         self._state = self._state.replace(

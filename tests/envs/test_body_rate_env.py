@@ -48,8 +48,7 @@ def test_zero_body_rate_action_hovers_better_than_no_thrust():
     for _ in range(25):
         env.step(np.tile(np.array([0.0, 0.0, 0.0, -1.0], np.float32), (4, 1)))
     z_cut = np.asarray(env.unwrapped.sim.data.states.pos[:, 0, 2])
-    del z0
-    assert np.all(z_cut < z_hover - 0.2)
+    assert np.all(np.abs(z_hover - z0) < 0.3) and np.all(z_cut < z_hover - 0.2)  # starts with rotors at hover
     env.close()
 
 

@@ -108,3 +108,19 @@ def test_attitude_level_model_refuses_rotor_level_control():
         s.step(20)
     # the lane form through the adapter against the hand-written array form: equal up to summation order
     np.testing.assert_allclose(np.asarray(sim.data.states.pos), np.asarray(ref.data.states.pos), rtol=1e-6, atol=1e-9)
+
+
+@pytest.mark.parametrize("dynamics", ["first_principles", "so_rpy_rotor"])
+def test_hover_rotor_state_holds_a_drone_in_the_air(dynamics):
+    """Rotors (or the lagged thrust) at the model's hover state and its hover command: the drone hovers."""
+    from sim.models import in_hover
+
+    control = "attitude"
+    sim = Sim(dynamics=dynamics, control=control)
+    data = in_hover(sim.data, dynamics)
+    data = data.replace(states=data.states.replace(pos=data.states.pos.at[..., 2].set(1.0)))
+    sim.data = data
+    thrust = float(dynamics_model(dynamics).hover_thrust(sim.data.params)[0, 0, 0])
+    sim.attitude_control(np.array([[[0.0, 0.0, 0.0, thrust]]], np.float32))
+    sim.step(50)  # 0.1 s: from rest the rotors would still be spinning up
+    assert abs(float(sim.data.states.vel[0, 0, 2])) < 0.05

@@ -100,6 +100,11 @@ def main(cfg: DictConfig) -> float:
     except ValueError as e:
         print(f"error: {one_line(e)}", file=sys.stderr)
         sys.exit(2)
+    except TypeError as e:
+        if "unexpected keyword argument" not in str(e):  # a bug, not a config error: keep the traceback
+            raise
+        print(f"error: env.kwargs: {one_line(e)}", file=sys.stderr)  # the envs' own TypeError, as Python's
+        sys.exit(2)
 
 
 def one_line(e: BaseException) -> str:

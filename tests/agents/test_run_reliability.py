@@ -233,7 +233,7 @@ def test_resume_keeps_the_saved_settings_and_applies_the_budget(tmp_path):
         (["agent=agent_schema"], "Could not find 'agent/agent_schema'"),
         (["seed=[1"], "seed=[1"),
         (["objective=loss"], "objective='loss' is unknown"),
-        (["+env.kwargs.bogus=1"], "unknown constructor argument 'bogus'"),
+        (["+env.kwargs.bogus=1"], "unexpected keyword argument 'bogus'"),
     ],
 )
 def test_config_errors_are_one_line_and_exit_2_leaving_no_folder(tmp_path, overrides, message):
@@ -248,7 +248,7 @@ def test_config_errors_are_one_line_and_exit_2_leaving_no_folder(tmp_path, overr
 
 def test_help_and_cfg_still_work():
     out = subprocess.run(_cmd("--help"), capture_output=True, text=True, env=ENV, cwd=ROOT, timeout=300)
-    assert out.returncode == 0 and "env: figure_eight, landing, reach_pos, reach_vel, swarm" in out.stdout
+    assert out.returncode == 0 and "env: figure_eight, landing, reach_pos, reach_pos_body_rate, reach_vel, swarm" in out.stdout
     assert "schema" not in out.stdout.split("== Config ==")[0]
     out = subprocess.run(_cmd("--cfg", "job", "seed=7"), capture_output=True, text=True, env=ENV, cwd=ROOT, timeout=300)
     assert out.returncode == 0 and yaml.safe_load(out.stdout)["seed"] == 7

@@ -248,7 +248,8 @@ def test_config_errors_are_one_line_and_exit_2_leaving_no_folder(tmp_path, overr
 
 def test_help_and_cfg_still_work():
     out = subprocess.run(_cmd("--help"), capture_output=True, text=True, env=ENV, cwd=ROOT, timeout=300)
-    assert out.returncode == 0 and "env: figure_eight, landing, reach_pos, reach_pos_body_rate, reach_vel, swarm" in out.stdout
+    groups = "env: figure_eight, landing, reach_pos, reach_pos_body_rate, reach_vel, swarm"
+    assert out.returncode == 0 and groups in out.stdout
     assert "schema" not in out.stdout.split("== Config ==")[0]
     out = subprocess.run(_cmd("--cfg", "job", "seed=7"), capture_output=True, text=True, env=ENV, cwd=ROOT, timeout=300)
     assert out.returncode == 0 and yaml.safe_load(out.stdout)["seed"] == 7

@@ -46,7 +46,8 @@ def test_ground_effect_adds_the_cheeseman_bennett_thrust(example):
     tc, r = p.thrust_coef, s.rotor_vel
     thrust = jnp.sum(tc[..., 0:1] + tc[..., 1:2] * r + tc[..., 2:3] * r * r, axis=-1, keepdims=True)
     expected = (1 / (1 - ratio**2) - 1)[..., None] * thrust / p.mass * quat_to_matrix(s.quat)[..., :, 2]
-    np.testing.assert_allclose(extra, expected, rtol=1e-4, atol=2e-6)  # extra: a difference of two ~10 m/s^2 accelerations
+    # `extra` is a difference of two ~10 m/s^2 accelerations: float32 rounding of ~1e-6
+    np.testing.assert_allclose(extra, expected, rtol=1e-4, atol=2e-6)
 
 
 def test_user_model_runs_in_the_fused_kernel_like_the_xla_step(example):

@@ -58,11 +58,6 @@ def add(a: Vec, b: Vec) -> Vec:
     return tuple(x + y for x, y in zip(a, b, strict=True))
 
 
-def sub(a: Vec, b: Vec) -> Vec:
-    """A - b."""
-    return tuple(x - y for x, y in zip(a, b, strict=True))
-
-
 def scale(s: float | jax.Array, v: Vec) -> Vec:
     """S v."""
     return tuple(s * x for x in v)
@@ -86,11 +81,6 @@ def matvec(m: Mat, v: Vec) -> Vec:
 def matvec_t(m: Mat, v: Vec) -> Vec:
     """M^T v (world-to-body when M is body-to-world)."""
     return tuple(vsum([m[i][j] * v[i] for i in range(len(m))]) for j in range(len(m[0])))
-
-
-def matmul_t(a: Mat, b: Mat) -> Mat:
-    """A^T B of 3 x 3 matrices."""
-    return tuple(tuple(vsum([a[k][i] * b[k][j] for k in range(3)]) for j in range(3)) for i in range(3))
 
 
 def column(m: Mat, j: int) -> Vec:

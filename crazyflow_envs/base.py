@@ -280,7 +280,7 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
             self._parts, default_parts, actions, spec=self._spec, default_spec=default_spec
         )
         self._state_is_stale = True
-        self.sim._defer_data(lambda: self.state.sim)
+        self.sim.data_from(lambda: self.state.sim)
         return transfer.unpack(layout, jax.device_get(buffers))
 
     def _set_state(self, state: core.EnvState) -> None:
@@ -309,11 +309,11 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
             raise ValueError(f"actions must have shape {expected}, got {tuple(arr.shape)}")
         dtype = self._state.prev_action.dtype
         if isinstance(arr, jax.Array):
-            return self.sim._place(arr.astype(dtype))
+            return self.sim.place(arr.astype(dtype))
         arr = np.asarray(arr, dtype)
         # On one device the compiled step takes the NumPy array as an argument, which is cheaper
         # than a separate transfer first (BENCHMARKS.md, "Latency"); shards need placing.
-        return arr if len(self.sim.devices) == 1 else self.sim._place(arr)
+        return arr if len(self.sim.devices) == 1 else self.sim.place(arr)
 
     def _out(self, tree: Any) -> Any:  # noqa: ANN401
         return tree if self.jax_outputs else jax.device_get(tree)
@@ -391,8 +391,8 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
         self._ranges = {k: jnp.asarray(v) for k, v in saved["ranges"].items()}
         self._np_random, self._np_random_seed = saved["np_random"]
         if saved["state"] is not None:
-            self.sim.default_data = self.sim._place(from_host(saved["default"]))
-            self._set_state(self.sim._place(from_host(saved["state"])))
+            self.sim.default_data = self.sim.place(from_host(saved["default"]))
+            self._set_state(self.sim.place(from_host(saved["state"])))
         if saved["closed"]:
             self.close()
 

@@ -148,7 +148,8 @@ def enable_crash_detection(sim: Sim) -> None:
     Call it after the scene is final (`sim.build_mjx()`); obstacles added later are not seen by the
     stage until it is enabled again. `sim.reset()` clears the flags of the reset worlds.
     """
-    mscene = sim._scene.get() if sim._scene is not None else None  # noqa: SLF001 - spec touched: compile it
+    host = sim.scene(build=False)
+    mscene = host.get() if host is not None else None  # the spec was touched: compile it
     stage = make_crash_stage(sim.drone, mscene)
     pipeline = {k: v for k, v in sim.step_pipeline.items() if k != "crash"}
     keys = list(pipeline)

@@ -129,8 +129,9 @@ def render_depth(sim: Sim, camera: int | str, resolution: tuple[int, int], inclu
     """
     cam = camera_id(sim.mjx_model, camera)
     key = ("depth", cam, check_resolution(resolution), bool(include_drone))
-    cache = sim._scene.fn_cache  # noqa: SLF001
+    host = sim.scene()
+    cache = host.fn_cache
     if key not in cache:
-        exclude = () if include_drone else tuple(sim._scene.compiled.drone_body_ids)  # noqa: SLF001
+        exclude = () if include_drone else tuple(host.compiled.drone_body_ids)
         cache[key] = build_render_depth_fn(sim.mjx_model, cam, key[2], RENDERED_GROUPS, exclude)
     return cache[key](sim)

@@ -15,6 +15,8 @@ import jax
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from sim.config import ConfigError
+from sim.stages import SHARDED, StageFn, twin
+from sim.state import SimData
 from sim.structs import changed_leaves
 
 WORLD_AXIS = "worlds"
@@ -110,3 +112,44 @@ def per_shard(advance: Callable[[Any, int], Any], devices: Sequence[jax.Device])
         return jax.tree.unflatten(treedef, [next(new) if c else x for x, c in zip(leaves, changed, strict=True)])
 
     return run
+
+
+def shard_plan(
+    stages: tuple[StageFn, ...], data: SimData, devices: Sequence[jax.Device]
+) -> tuple[tuple[StageFn, ...], tuple[jax.Device, ...] | None]:
+    """The stages to compile for `devices`, and the devices to step per shard (None: partition plainly).
+
+    No gate may become an all-reduce between devices. With built-in stages only, each device
+    steps its own worlds, gates included (measured 1.13x over ungated at 4096 worlds, state
+    control); otherwise the built-in ones run ungated (their `SHARDED` twins). Pipelines without
+    a gate stay plainly partitioned: shard_map cost so_rpy 12 %.
+    """
+    if len(devices) == 1 or not _has_gate(stages, data):
+        return stages, None
+    if all(twin(stage, SHARDED) is not None for stage in stages):
+        return stages, tuple(devices)
+    return tuple(twin(stage, SHARDED) or stage for stage in stages), None
+
+
+def _has_gate(stages: tuple[StageFn, ...], data: SimData) -> bool:
+    """Whether one sim step of `stages` branches on a traced condition (a gated controller)."""
+
+    def one_step(d: SimData) -> SimData:
+        for stage in stages:
+            d = stage(d)
+        return d
+
+    return "cond" in _primitives(jax.make_jaxpr(one_step)(data).jaxpr)
+
+
+def _primitives(jaxpr: Any) -> set[str]:  # noqa: ANN401
+    """Names of the primitives in `jaxpr` and in the jaxprs nested in its equations."""
+    names = set()
+    for eqn in jaxpr.eqns:
+        names.add(eqn.primitive.name)
+        for param in eqn.params.values():
+            for sub in param if isinstance(param, (tuple, list)) else (param,):
+                inner = getattr(sub, "jaxpr", sub)
+                if hasattr(inner, "eqns"):
+                    names |= _primitives(inner)
+    return names

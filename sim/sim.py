@@ -24,9 +24,8 @@ from sim.config import (
 )
 from sim.models import check_dynamics, dynamics_model, used_stages
 from sim.params import check_drone, make_params
-from sim.sharding import place, select_devices
+from sim.sharding import place, select_devices, shard_plan
 from sim.stages import (
-    SHARDED,
     StageFn,
     clip_floor,
     increment_steps,
@@ -34,7 +33,6 @@ from sim.stages import (
     make_control_stages,
     make_integrate_stage,
     make_refresh_deriv,
-    twin,
 )
 from sim.state import (
     CMD_SIZE,
@@ -142,7 +140,7 @@ class Sim:
         if not isinstance(rng_key, jax.Array):
             rng_key = check_seed(rng_key, "rng_key")  # any non-negative int, NumPy integers included
 
-        self.default_data = self._place(self._make_data(rng_key))
+        self.default_data = self.place(self._make_data(rng_key))
         self._set_data(self.default_data)  # also clears the packed state (see `data`)
         self.step_pipeline: dict[str, StageFn] = self._default_step_pipeline()
         self.reset_pipeline: dict[str, ResetStageFn] = {}
@@ -187,17 +185,7 @@ class Sim:
 
     def build_step_fn(self) -> StepFn:
         """Compose `step_pipeline` into the pure, jitted `(data, n_steps) -> data` used by `step`."""
-        stages = tuple(self.step_pipeline.values())
-        per_shard_devices = None
-        if len(self.devices) > 1 and _has_gate(stages, self.data):
-            # No gate may become an all-reduce between devices (sim/sharding.py). With built-in
-            # stages only, each device steps its own worlds, gates included (measured 1.13x over
-            # ungated at 4096 worlds, state control); otherwise the built-in ones run ungated.
-            # Pipelines without a gate stay plainly partitioned: shard_map cost so_rpy 12 %.
-            if all(twin(stage, SHARDED) is not None for stage in stages):
-                per_shard_devices = tuple(self.devices)
-            else:
-                stages = tuple(twin(stage, SHARDED) or stage for stage in stages)
+        stages, per_shard_devices = shard_plan(tuple(self.step_pipeline.values()), self.data, self.devices)
         data = self.data  # leave the packed form of the previous pipeline
         self._step = compile_step(stages, make_refresh_deriv(self.dynamics), self.step_kernel, per_shard_devices)
         self._packs = len(self.devices) == 1 and self._n_worlds * self._n_drones <= packed_step.MAX_PACKED_DRONES
@@ -287,11 +275,12 @@ class Sim:
         self._specs: dict[int, packed_step.PackedSpec] = {}  # per n_steps, for this data's structure
         self._deferred: Callable[[], SimData] | None = None  # produces the data on the next read
 
-    def _defer_data(self, source: Callable[[], SimData]) -> None:
-        """Let `source()` produce `data` when it is next needed.
+    def data_from(self, source: Callable[[], SimData]) -> None:
+        """Let `source()` produce `data` when it is next needed, unchecked.
 
         For an env that steps this sim's data inside its own compiled step and keeps it packed
-        (crazyflow_envs/base.py): the sim's view is unpacked only if someone reads it.
+        (crazyflow_envs/base.py): the sim's view is unpacked only if someone reads it. `source`
+        must return data of this sim's structure (as its own compiled functions do).
         """
         self._deferred = source
 
@@ -330,21 +319,21 @@ class Sim:
 
     def seed(self, seed: int) -> None:
         """Restart the sim's random stream from `seed`."""
-        key = self._place(seed_key(check_seed(seed, "seed")))
+        key = self.place(seed_key(check_seed(seed, "seed")))
         self._set_data(self.data.replace(core=self.data.core.replace(rng_key=key)))
         self.default_data = self.default_data.replace(core=self.default_data.core.replace(rng_key=key))
 
-    def _place(self, tree: Any) -> Any:  # noqa: ANN401
-        """Put arrays on the sim's device(s), splitting the world axis when sharded."""
+    def place(self, tree: Any) -> Any:  # noqa: ANN401
+        """Put a pytree of arrays on the sim's device(s), splitting the world axis when sharded."""
         return place(tree, self._n_worlds, self.devices)
 
     def _world_mask(self, mask: jax.Array | np.ndarray | None) -> jax.Array:
         if mask is None:
-            return self._place(np.ones(self._n_worlds, bool))
+            return self.place(np.ones(self._n_worlds, bool))
         arr = np.asarray(mask) if not isinstance(mask, jax.Array) else mask
         if arr.shape != (self._n_worlds,) or arr.dtype != bool:
             raise ValueError(f"mask must be a bool array of shape ({self._n_worlds},), got {arr.dtype} {arr.shape}")
-        return self._place(arr)
+        return self.place(arr)
 
     # Commands -----------------------------------------------------------------------------------
 
@@ -400,13 +389,18 @@ class Sim:
 
     def _with_command(self, data: SimData, cmd: np.ndarray | jax.Array) -> SimData:
         """`data` with `cmd` (validated by `_stage`) as the staged command, on the sim's device(s)."""
-        cmd = self._place(cmd) if isinstance(cmd, np.ndarray) else cmd
+        cmd = self.place(cmd) if isinstance(cmd, np.ndarray) else cmd
         return stage_command(data, cmd.astype(data.states.pos.dtype), self.control)
 
     # Scene, contacts, rendering (sim/scene.py, sim/mjx_scene.py, sim/render.py) ----------------
 
-    def _get_scene(self) -> SceneHost:
-        if self._scene is None:
+    def scene(self, *, build: bool = True) -> SceneHost | None:
+        """The MuJoCo scene's host (spec, compiled models, cached queries), made on first use.
+
+        With `build=False` it is None until something touched the scene (`spec`, contacts,
+        rendering): a sim that never asked for one has only the floor.
+        """
+        if self._scene is None and build:
             from sim.mjx_scene import SceneHost
 
             self._scene = SceneHost(self.drone, self._n_drones, self._freq, self.device)
@@ -415,29 +409,29 @@ class Sim:
     @property
     def spec(self) -> mujoco.MjSpec:
         """The editable MuJoCo scene; after changing it call `build_mjx()` (then `build_reset_fn()`)."""
-        return self._get_scene().spec
+        return self.scene().spec
 
     @property
     def mj_model(self) -> mujoco.MjModel:
         """The compiled MuJoCo model of `spec` (compiled on first use)."""
-        return self._get_scene().get().mj_model
+        return self.scene().get().mj_model
 
     @property
     def mjx_model(self) -> mjx.Model:
         """The MJX model of `spec` (compiled on first use)."""
-        return self._get_scene().get().mjx_model
+        return self.scene().get().mjx_model
 
     @property
     def mjx_data(self) -> mjx.Data:
         """Batched MJX data (n_worlds, ...) posed like `data`; poses are copied only when stale."""
-        d, data = self._get_scene().mjx_data(self.data)
+        d, data = self.scene().mjx_data(self.data)
         self._set_data(data)
         return d
 
     def build_mjx(self) -> None:
         """Compile `spec` again, e.g. after attaching obstacles; renderers and cached queries are rebuilt."""
         self._check_open()
-        self._get_scene().build()
+        self.scene().build()
 
     def contacts(self, body: str | None = None) -> jax.Array:
         """Contact flags (signed distance < 0) of collision geoms: drone-floor, drone-drone, drone-obstacle.
@@ -460,7 +454,7 @@ class Sim:
             return jnp.any(flags, axis=-1) if body is None else flags if body == "drones" else flags[:, drone_idx]
         import mujoco
 
-        scene = self._get_scene().get()
+        scene = self.scene().get()
         touching = scene.contact_dist(self.mjx_data) < 0  # (W, C)
         if body is None:
             return jnp.any(touching, axis=-1)
@@ -485,7 +479,7 @@ class Sim:
             raise ValueError("render() was called after close(); create a new Sim to render")
         if isinstance(world, bool) or not isinstance(world, (int, np.integer)) or not 0 <= world < self._n_worlds:
             raise ValueError(f"world must be an integer in [0, {self._n_worlds}), got {world!r}")
-        host = self._get_scene()
+        host = self.scene()
         if host.renderer is None:
             from sim.render import SceneRenderer
 
@@ -505,27 +499,3 @@ class Sim:
     def _check_open(self) -> None:
         if self._closed:
             raise RuntimeError("this Sim was closed; create a new one")
-
-
-def _has_gate(stages: tuple[StageFn, ...], data: SimData) -> bool:
-    """Whether one sim step of `stages` branches on a traced condition (a gated controller)."""
-
-    def one_step(d: SimData) -> SimData:
-        for stage in stages:
-            d = stage(d)
-        return d
-
-    return "cond" in _primitives(jax.make_jaxpr(one_step)(data).jaxpr)
-
-
-def _primitives(jaxpr: Any) -> set[str]:  # noqa: ANN401
-    """Names of the primitives in `jaxpr` and in the jaxprs nested in its equations."""
-    names = set()
-    for eqn in jaxpr.eqns:
-        names.add(eqn.primitive.name)
-        for param in eqn.params.values():
-            for sub in param if isinstance(param, (tuple, list)) else (param,):
-                inner = getattr(sub, "jaxpr", sub)
-                if hasattr(inner, "eqns"):
-                    names |= _primitives(inner)
-    return names

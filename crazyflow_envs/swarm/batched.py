@@ -212,8 +212,8 @@ class BatchedSwarmEnv:
         if tuple(arr.shape) != expected:
             raise ValueError(f"actions must have shape {expected}, got {tuple(arr.shape)}")
         if isinstance(arr, jax.Array):
-            return self.sim._place(arr.astype(self._state.prev_action.dtype))
-        return self.sim._place(np.asarray(arr, self._state.prev_action.dtype))  # NumPy cast, one transfer
+            return self.sim.place(arr.astype(self._state.prev_action.dtype))
+        return self.sim.place(np.asarray(arr, self._state.prev_action.dtype))  # NumPy cast, one transfer
 
     @property
     def state(self) -> core.SwarmState:
@@ -254,8 +254,8 @@ class BatchedSwarmEnv:
         BatchedSwarmEnv.__init__(self, **saved["init"])
         self._shape_option, self._spacing = saved["options"]
         if saved["state"] is not None:
-            self.sim.default_data = self.sim._place(from_host(saved["default"]))
-            self._state = self.sim._place(from_host(saved["state"]))
+            self.sim.default_data = self.sim.place(from_host(saved["default"]))
+            self._state = self.sim.place(from_host(saved["state"]))
             self.sim.data = self._state.sim
         if saved["closed"]:
             self.close()

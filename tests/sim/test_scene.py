@@ -36,7 +36,7 @@ def force_mjx(sim: Sim) -> None:
     """Put a far-away obstacle in the scene, so that contacts go through MJX, not the analytic checks."""
     add_box(sim, "far_away", (50.0, 50.0, 5.0), (0.1, 0.1, 0.1))
     sim.build_mjx()
-    assert not sim._scene.compiled.analytic
+    assert not sim.scene().compiled.analytic
 
 
 PATHS = ["analytic", "mjx"]
@@ -214,8 +214,8 @@ def test_sim_builds_no_scene_until_asked():
     sim = Sim(n_worlds=2, drone=DRONE)
     sim.step(2)
     sim.contacts()
-    assert sim._scene is None  # contacts of floor and drones need no MuJoCo model
-    assert isinstance(sim.spec, mujoco.MjSpec) and sim._scene.compiled is None
+    assert sim.scene(build=False) is None  # contacts of floor and drones need no MuJoCo model
+    assert isinstance(sim.spec, mujoco.MjSpec) and sim.scene().compiled is None
 
 
 def test_box_collision_replaces_the_sphere():
@@ -224,7 +224,7 @@ def test_box_collision_replaces_the_sphere():
     assert bool(sim.contacts()[0])
     scene.set_box_collision(sim.spec, sim.n_drones)
     sim.build_mjx()
-    assert not sim._scene.compiled.analytic
+    assert not sim.scene().compiled.analytic
     assert not bool(sim.contacts()[0])
     set_pose(sim, [0.0, 0.0, GEOM["collision_box_half_size"][2] - 1e-3])
     assert bool(sim.contacts()[0])

@@ -98,6 +98,7 @@ nav:
   - Swarm: swarm.md
   - Training with Hydra: training.md
   - Use with your RL library: rl-libraries.md
+  - 'JAX: functional interface': jax-functional.md
   - Deploy a policy: deploy.md
   - Inspecting rollouts with rerun: rerun.md
   - Benchmarks: benchmarks.md

@@ -270,6 +270,7 @@ def main(total_steps: int = 600_000, seed: int = 0, **overrides: Any) -> dict[st
     start = time.perf_counter()
     train = jax.jit(make_train(config))
     (params, _, obs_stats, *_), metrics = jax.block_until_ready(train(jax.random.key(seed)))
+    jax.effects_barrier()  # the progress lines are printed before the summary
     train_s = time.perf_counter() - start
     success, ret = jax.jit(make_evaluate(config))(jax.random.key(seed + 1), params, obs_stats)
     steps = int(metrics["steps"][-1])

@@ -7,6 +7,9 @@ what `jit` and `vmap` need of a function) and the runs share a few programs.
 from __future__ import annotations
 
 import functools
+import importlib.util
+import re
+from pathlib import Path
 from typing import Any
 
 import gymnasium
@@ -244,3 +247,36 @@ def test_reset_and_step_refuse_bad_arguments(reach_pos):
         jax.eval_shape(env.step, jax.random.key(0), state, jnp.zeros(4, bool), params)
     with pytest.raises(TypeError, match="state must be the EnvState"):
         env.step(jax.random.key(0), {"pos": jnp.zeros(3)}, jnp.zeros(4), params)
+
+
+def _docs_block(page: str) -> str:
+    """The first Python code block of a docs page."""
+    text = (Path(__file__).resolve().parents[2] / "docs" / page).read_text()
+    return re.search(r"```python\n(.*?)```", text, re.DOTALL).group(1)
+
+
+@pytest.mark.integration
+def test_docs_snippet_runs(capsys):
+    namespace: dict = {}
+    exec(compile(_docs_block("jax-functional.md"), "docs/jax-functional.md", "exec"), namespace)  # noqa: S102
+    assert namespace["obs"].shape == (16, 16) and namespace["reward"].shape == (16,)
+    assert "'is_success'" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_example_trains_briefly_and_prints_the_summary(capsys):
+    path = Path(__file__).resolve().parents[2] / "examples" / "purejaxrl_ppo.py"
+    spec = importlib.util.spec_from_file_location("purejaxrl_ppo", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    assert module.parse_args(["--total-steps", "512", "--seed", "3"]).total_steps == 512
+    tiny = {"num_envs": 8, "num_steps": 16, "update_epochs": 2, "num_minibatches": 2, "eval_envs": 4, "print_every": 1}
+    summary = module.main(total_steps=512, seed=3, **tiny)
+    out = capsys.readouterr().out
+    progress = [line for line in out.splitlines() if line.startswith("steps")]
+    assert len(progress) == 4  # a line per update: 512 / (8 * 16)
+    assert "success rate" in out and "mean return" in out
+    assert summary["steps"] == 512 and 0.0 <= summary["success_rate"] <= 1.0
+    assert np.isfinite(summary["mean_return"])
+    with pytest.raises(ValueError, match="total_steps must be >= num_envs \\* num_steps = 128"):
+        module.make_train(module.CONFIG | tiny | {"total_steps": 64})

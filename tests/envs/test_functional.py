@@ -9,6 +9,7 @@ from __future__ import annotations
 import functools
 import importlib.util
 import re
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -264,10 +265,11 @@ def test_docs_snippet_runs(capsys):
 
 
 @pytest.mark.slow
-def test_example_trains_briefly_and_prints_the_summary(capsys):
+def test_example_trains_briefly_and_prints_the_summary(capsys, monkeypatch):
     path = Path(__file__).resolve().parents[2] / "examples" / "purejaxrl_ppo.py"
     spec = importlib.util.spec_from_file_location("purejaxrl_ppo", path)
     module = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, "purejaxrl_ppo", module)  # flax's dataclasses look the module up
     spec.loader.exec_module(module)
     assert module.parse_args(["--total-steps", "512", "--seed", "3"]).total_steps == 512
     tiny = {"num_envs": 8, "num_steps": 16, "update_epochs": 2, "num_minibatches": 2, "eval_envs": 4, "print_every": 1}

@@ -266,6 +266,8 @@ def print_progress(m: dict[str, Any]) -> None:
 
 def main(total_steps: int = 600_000, seed: int = 0, **overrides: Any) -> dict[str, float]:
     """Train, evaluate and print the summary; returns it."""
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
     config = CONFIG | {"total_steps": int(total_steps)} | overrides
     start = time.perf_counter()
     train = jax.jit(make_train(config))

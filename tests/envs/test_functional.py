@@ -280,5 +280,7 @@ def test_example_trains_briefly_and_prints_the_summary(capsys, monkeypatch):
     assert "success rate" in out and "mean return" in out
     assert summary["steps"] == 512 and 0.0 <= summary["success_rate"] <= 1.0
     assert np.isfinite(summary["mean_return"])
+    with pytest.raises(ValueError, match="seed must be a non-negative integer"):
+        module.main(total_steps=512, seed=-1, **tiny)
     with pytest.raises(ValueError, match="total_steps must be >= num_envs \\* num_steps = 128"):
         module.make_train(module.CONFIG | tiny | {"total_steps": 64})

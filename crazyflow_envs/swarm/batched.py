@@ -187,7 +187,7 @@ class BatchedSwarmEnv:
             shape_option=jnp.asarray(self._shape_option, jnp.int32), spacing_range=jnp.asarray(self._spacing, dtype)
         )
         self._state, obs = self._reset_fn(self._state, self.sim.default_data, jnp.ones(self.num_worlds, bool))
-        self.sim.data = self._state.sim
+        self.sim.data_from(lambda: self._state.sim)  # our own compiled output: no shape check, read lazily
         return np.asarray(obs), {"alive": np.asarray(self._state.alive)}
 
     def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:  # noqa: ANN401
@@ -200,7 +200,7 @@ class BatchedSwarmEnv:
         if self._state is None:
             raise RuntimeError("call reset() before step()")
         self._state, buffers, layout = self._step_fn(self._state, self.sim.default_data, self.check_actions(actions))
-        self.sim.data = self._state.sim
+        self.sim.data_from(lambda: self._state.sim)
         return transfer.unpack(layout, jax.device_get(buffers))  # one host copy per dtype
 
     def check_actions(self, actions: Any) -> jax.Array:  # noqa: ANN401

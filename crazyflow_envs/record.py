@@ -15,7 +15,7 @@ import argparse
 import functools
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -27,28 +27,29 @@ from gymnasium.vector import AutoresetMode, VectorWrapper
 
 from crazyflow_envs.policies import POLICIES, Policy, load_policy_file, make_policy
 from crazyflow_envs.recorder import RolloutRecorder, check_output_path, import_rerun
-from crazyflow_envs.tasks.figure_eight import FigureEightTask, figure_eight
 from crazyflow_envs.vector_info import without_masks
+from crazyflow_envs.visuals import Points, Visual, check_visuals
 
 if TYPE_CHECKING:
     from crazyflow_envs.base import DroneVecEnv
 
 
-def _gather_parts(pos: jax.Array, quat: jax.Array, task: dict, steps: jax.Array, idx: jax.Array,
-                  reference_period: float | None, freq: int) -> dict[str, Any]:  # fmt: skip
-    """Gather the recorded worlds' poses and task state, and the current reference point if there is one."""
-    out = {"pos": pos[idx], "quat": quat[idx], "task": jax.tree.map(lambda x: x[idx], task)}
-    if reference_period is not None:
-        out["reference_now"] = figure_eight(steps[idx] / freq, reference_period)
-    return out
+VisualsFn = Callable[[Any, Any, jax.Array], dict[str, Visual]]  # (sim data, task state, env steps) -> visuals
 
 
-@functools.partial(jax.jit, static_argnames=("reference_period", "freq"))
-def _gather_flat(pos: jax.Array, quat: jax.Array, task: dict, steps: jax.Array, idx: jax.Array,
-                 reference_period: float | None, freq: int) -> jax.Array:  # fmt: skip
+def _gather_parts(sim: Any, task: Any, steps: jax.Array, idx: jax.Array, visuals: VisualsFn) -> dict[str, Any]:  # noqa: ANN401
+    """The recorded worlds' poses and the visuals the task declares for them."""
+    s = sim.states
+    shown = jax.tree.map(lambda x: x[idx], visuals(sim, task, steps))
+    return {"pos": s.pos[idx], "quat": s.quat[idx], "visuals": shown}
+
+
+@functools.partial(jax.jit, static_argnames="visuals")
+def _gather_flat(sim: Any, task: Any, steps: jax.Array, idx: jax.Array, visuals: VisualsFn) -> jax.Array:  # noqa: ANN401
     """`_gather_parts` packed into one (n, k) array: one device-to-host copy per logged step."""
-    leaves = jax.tree.leaves(_gather_parts(pos, quat, task, steps, idx, reference_period, freq))
-    return jnp.concatenate([x.reshape(x.shape[0], -1).astype(pos.dtype) for x in leaves], axis=1)
+    leaves = jax.tree.leaves(_gather_parts(sim, task, steps, idx, visuals))
+    dtype = sim.states.pos.dtype
+    return jnp.concatenate([x.reshape(x.shape[0], -1).astype(dtype) for x in leaves], axis=1)
 
 
 def _numpy(x: Any, idx: np.ndarray) -> np.ndarray:  # noqa: ANN401
@@ -66,8 +67,8 @@ class _EpisodeLog:
 
     recorder: RolloutRecorder
 
-    def _init_log(self, worlds: tuple[int, ...], every: int, freq: int, period: float | None = None) -> None:
-        self.every, self._idx, self._freq, self._period = _check_every(every), np.asarray(worlds), freq, period
+    def _init_log(self, worlds: tuple[int, ...], every: int, visuals: VisualsFn) -> None:
+        self.every, self._idx, self._visuals = _check_every(every), np.asarray(worlds), visuals
         self._jidx, self._layout = jnp.asarray(self._idx), None
         self._steps = 0
         self._new = np.zeros(len(worlds), bool)  # started since the last logged frame
@@ -88,27 +89,20 @@ class _EpisodeLog:
             text = f"episode {self._episode[i]} ends after {self._length[i]} steps: {how[i]}, is_success={ok}"
             self.recorder.log_event(self._steps, int(self._idx[i]), text)
 
-    def _log(self, frame: dict[str, Any], sim: Any, task: dict, steps: jax.Array) -> None:  # noqa: ANN401
-        """Log `frame` with the recorded worlds' poses and task targets, gathered in one device-to-host copy."""
-        args = (sim.states.pos, sim.states.quat, task, steps, self._jidx, self._period, self._freq)
+    def _log(self, frame: dict[str, Any], sim: Any, task: Any, steps: jax.Array) -> None:  # noqa: ANN401
+        """Log `frame` with the recorded worlds' poses and the task's visuals, gathered in one device-to-host copy."""
+        args = (sim, task, steps, self._jidx)
         if self._layout is None:
-            self._layout = jax.eval_shape(_gather_parts, *args)
-        flat, leaves, at = np.asarray(_gather_flat(*args)), [], 0
+            layout = jax.eval_shape(functools.partial(_gather_parts, visuals=self._visuals), *args)
+            check_visuals(layout["visuals"], "the task's visuals()")
+            self._layout = layout
+        flat, leaves, at = np.asarray(_gather_flat(*args, visuals=self._visuals)), [], 0
         for spec in jax.tree.leaves(self._layout):
             size = int(np.prod(spec.shape[1:]))
             leaves.append(flat[:, at : at + size].reshape(spec.shape).astype(spec.dtype))
             at += size
         got = jax.tree.unflatten(jax.tree.structure(self._layout), leaves)
-        frame |= {"pos": got["pos"], "quat": got["quat"], "episode": self._episode.copy()}
-        task = got["task"]
-        if "goal" in task:
-            frame["goal"] = task["goal"]
-        if "pad" in task:
-            frame |= {"goal": task["pad"], "pad": task["pad"]}
-        if "target_vel" in task:
-            frame["target_vel"] = np.reshape(task["target_vel"], (len(self._idx), -1, 3))
-        if "reference_now" in got:
-            frame["reference_now"] = got["reference_now"]
+        frame |= {"pos": got["pos"], "quat": got["quat"], "episode": self._episode.copy(), "visuals": got["visuals"]}
         self.recorder.log_frame(self._steps, frame, self._new)
         self._new = np.zeros_like(self._new)
 
@@ -117,7 +111,8 @@ class RecordRollout(VectorWrapper, _EpisodeLog):
     """Record the rollout of a `DroneVecEnv` (or a wrapper of one) to a rerun .rrd file.
 
     Every `every`-th env step (and every reset) logs, for each world in `worlds`, the drone pose,
-    its trail, the task's goal / pad / reference, the actions, the reward, each reward term and
+    its trail, the visuals the task declares (`Task.visuals`, `Task.static_visuals`: a goal, a
+    pad, a reference path, ...), the actions, the reward, each reward term and
     `is_success`; episode starts and ends are logged at the step they happen (with NextStep
     autoreset, an episode that ended at step t restarts at t + 1). Call `close()` to finish the file.
 
@@ -137,12 +132,11 @@ class RecordRollout(VectorWrapper, _EpisodeLog):
         base: DroneVecEnv = env.unwrapped  # type: ignore[assignment]
         worlds = check_worlds(worlds, env.num_envs)
         task = base.cfg.task
-        period = task.trajectory_time if isinstance(task, FigureEightTask) else None
-        self._init_log(worlds, every, base.freq, period)
+        static = check_visuals(task.static_visuals(), f"{type(task).__name__}.static_visuals()")
+        self._init_log(worlds, every, task.visuals)
         self.recorder = RolloutRecorder(path, worlds=worlds, n_drones=base.sim.n_drones, drone=base.sim.drone,
                                         freq=base.freq, spawn=spawn, **recorder_kwargs)  # fmt: skip
-        reference = None if period is None else np.asarray(figure_eight(np.linspace(0.0, period, 201), period))
-        self.recorder.log_scene(bounds=task.bounds, reference=reference, pad_radius=getattr(task, "pad_radius", 0.1))
+        self.recorder.log_scene(bounds=task.bounds, visuals=static)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict]:
         """Reset the env and log the start poses; `options["reset_mask"]` restarts only those worlds."""
@@ -211,7 +205,7 @@ class RecordSwarmRollout(_EpisodeLog):
         self._parallel = hasattr(env, "possible_agents")  # the PettingZoo form keeps a 1-world batch in `.batch`
         self._batch = env.batch if self._parallel else env
         worlds = check_worlds(worlds, self._batch.num_worlds)
-        self._init_log(worlds, every, self._batch.freq)
+        self._init_log(worlds, every, _swarm_visuals)
         self.recorder = RolloutRecorder(path, worlds=worlds, n_drones=self._batch.n_drones,
                                         drone=self._batch.sim.drone, freq=self._batch.freq, spawn=spawn,
                                         **recorder_kwargs)  # fmt: skip
@@ -269,12 +263,17 @@ class RecordSwarmRollout(_EpisodeLog):
 
     def _log_env(self, frame: dict[str, Any]) -> None:
         state = self._batch.state
-        self._log(frame, state.sim, {"goal": state.slots}, state.steps)
+        self._log(frame, state.sim, state.slots, state.steps)
 
     def close(self) -> None:
         """Finish the recording, then close the env."""
         self.recorder.close()
         self.env.close()
+
+
+def _swarm_visuals(sim: Any, slots: jax.Array, steps: jax.Array) -> dict[str, Visual]:  # noqa: ANN401
+    """The swarm's formation slots (W, D, 3), drawn as the world's goal points."""
+    return {"goal": Points(slots)}
 
 
 def check_worlds(worlds: Sequence[int], num_envs: int) -> tuple[int, ...]:

@@ -12,8 +12,10 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import jax
 import numpy as np
 
+from crazyflow_envs.visuals import Arrows, Disk, Points, Polyline, Visual
 from sim.params import drone_geometry
 
 #: Timelines: env steps since the recording started, and that count in sim time [s].
@@ -28,7 +30,10 @@ DRONE_BODY = DRONE + "/body"
 DRONE_ARMS = DRONE + "/arms"
 DRONE_ROTORS = DRONE + "/rotors"
 TRAIL = WORLD + "/trail/drone_{d}"  # LineStrips3D of the path since the episode started
-GOAL = WORLD + "/goal"  # Points3D: the goal (ReachPos) or pad centre (Landing), one point per drone
+VISUAL = WORLD + "/{name}"  # a visual the task declares (crazyflow_envs.visuals), under its name
+VISUAL_ARROW = VISUAL + "/drone_{d}"  # an `Arrows` visual: one entity per drone, from the drone
+# Where the built-in tasks' visuals land (their names in `Task.visuals` / `Task.static_visuals`):
+GOAL = WORLD + "/goal"  # Points3D: the goal (ReachPos), pad centre (Landing) or formation slots (swarm)
 PAD = WORLD + "/pad"  # Ellipsoids3D disk of the landing pad
 TARGET_VEL = WORLD + "/target_vel/drone_{d}"  # Arrows3D from the drone along the commanded velocity
 REFERENCE = WORLD + "/reference"  # static LineStrips3D: one lap of the reference trajectory
@@ -109,7 +114,6 @@ class RolloutRecorder:
         self._frames: list[tuple[int, dict[str, Any], np.ndarray]] = []  # buffered (step, frame, new_episode)
         self._events: dict[int, list[tuple[int, str]]] = {}  # world -> buffered (step, text)
         self._history = [[np.zeros((0, 3)) for _ in range(self.n_drones)] for _ in self.worlds]  # trail so far
-        self.pad_radius = 0.1
         self._log_models(drone_geometry(drone))
 
     def _static(self, entity: str, archetype: Any) -> None:  # noqa: ANN401
@@ -135,15 +139,13 @@ class RolloutRecorder:
                     centers=props, half_sizes=[[ROTOR_RADIUS_PER_ARM * arm] * 2 + [0.002]] * 4, colors=rotor_colors,
                     fill_mode="solid"))  # fmt: skip
 
-    def log_scene(
-        self, bounds: tuple[float, float] | None = None, reference: np.ndarray | None = None, pad_radius: float = 0.1
-    ) -> None:
-        """Log the static scene: the floor, the allowed box (half x/y extent, z max [m]), a reference path (k, 3).
+    def log_scene(self, bounds: tuple[float, float] | None = None, visuals: dict[str, Visual] | None = None) -> None:
+        """Log the static scene: the floor, the allowed box (half x/y extent, z max [m]) and `visuals`.
 
-        `pad_radius` [m] sizes the landing pad drawn for frames that have a `pad`.
+        `visuals` are a task's `static_visuals()`: {name: visual} without the world axis, drawn in
+        every recorded world (a `Polyline` of (k, 3) points, `Points` (k, 3), a `Disk` centre (3,)).
         """
         rr = self._rr
-        self.pad_radius = float(pad_radius)
         half = bounds[0] if bounds else 3.0
         self._static(FLOOR, rr.Boxes3D(centers=[[0, 0, -0.005]], half_sizes=[[half, half, 0.005]],
                                        colors=[[200, 200, 200]], fill_mode="solid"))  # fmt: skip
@@ -152,8 +154,10 @@ class RolloutRecorder:
                 box = rr.Boxes3D(centers=[[0, 0, bounds[1] / 2]], half_sizes=[[half, half, bounds[1] / 2]],
                                  colors=[[150, 150, 150]])  # fmt: skip
                 self._static(BOUNDS.format(w=w), box)
-            if reference is not None:
-                self._static(REFERENCE.format(w=w), rr.LineStrips3D([reference], colors=[[120, 120, 120]]))
+            for name, vis in (visuals or {}).items():
+                if isinstance(vis, Arrows):
+                    raise TypeError(f"static visual {name!r}: arrows start at the drones, which move; use a Polyline")
+                self._static(VISUAL.format(w=w, name=name), self._archetype(vis))
 
     def log_frame(self, step: int, frame: dict[str, Any], new_episode: np.ndarray) -> None:
         """Buffer one logged step (sent with the next `flush()`, at the latest after `flush_every` steps).
@@ -162,12 +166,13 @@ class RolloutRecorder:
             step: env steps since the recording started (the `step` timeline).
             frame: arrays of the recorded worlds: `pos` (n, D, 3), `quat` (n, D, 4, xyzw) and optionally
                 `action` (n, D, 4), `reward` (n[, D]), `reward_terms` {term: (n[, D])}, `is_success`,
-                `episode` (n,), `goal` (n, k, 3), `pad` (n, 3), `target_vel` (n, D, 3), `reference_now` (n, 3).
+                `episode` (n,), `visuals` {name: visual (`crazyflow_envs.visuals`) of the n worlds}.
             new_episode: (n,) bool, the world started an episode since the last logged step (restarts the trail).
 
         """
-        flat = {k: v for k, v in frame.items() if k != "reward_terms"}
+        flat = {k: v for k, v in frame.items() if k not in ("reward_terms", "visuals")}
         flat |= {REWARD_TERM.replace("{term}", k): v for k, v in frame.get("reward_terms", {}).items()}
+        flat |= {("visual", name): v for name, v in frame.get("visuals", {}).items()}
         self._frames.append((int(step), flat, np.asarray(new_episode, bool)))
         if len(self._frames) >= self.flush_every:
             self.flush()
@@ -188,9 +193,10 @@ class RolloutRecorder:
         pos = np.stack(by_key["pos"][1]) if frames else None  # (T, n, D, 3); every frame has a pose
         for key, (steps, values) in by_key.items():
             index = self._index(np.asarray(steps))
-            stacked = np.stack(values)  # (T, n, ...)
+            stacked = jax.tree.map(lambda *v: np.stack(v), *values)  # (T, n, ...); a visual's fields likewise
             for i, w in enumerate(self.worlds):
-                for entity, kind, v in self._entities(key, w, stacked[:, i], pos[:, i]):
+                row = jax.tree.map(lambda v, i=i: v[:, i], stacked)
+                for entity, kind, v in self._entities(key, w, row, pos[:, i]):
                     self.rec.send_columns(entity, indexes=index, columns=self._columns(kind, v))
         if frames:
             self._send_trails(np.array([s for s, _, _ in frames]), pos, np.stack([f[2] for f in frames]))
@@ -206,21 +212,21 @@ class RolloutRecorder:
         rr = self._rr
         return [rr.TimeColumn(STEP, sequence=steps), rr.TimeColumn(SIM_TIME, duration=steps / self.freq)]
 
-    def _entities(self, key: str, w: int, v: np.ndarray, pos: np.ndarray) -> list[tuple[str, str, Any]]:
+    def _entities(self, key: str | tuple, w: int, v: Any, pos: np.ndarray) -> list[tuple[str, str, Any]]:  # noqa: ANN401
         """(entity, kind, values over time) of frame entry `key` (T, ...) for world `w` with poses `pos` (T, D, 3)."""
         drones = range(self.n_drones)
+        if isinstance(key, tuple):  # ("visual", name): a task's visual, its fields (T, ...)
+            name = key[1]
+            if isinstance(v, Arrows):
+                return [(VISUAL_ARROW.format(w=w, name=name, d=d), "arrow", (pos[:, d], v.vector[:, d]))
+                        for d in drones]  # fmt: skip
+            return [(VISUAL.format(w=w, name=name), "visual", v)]
         if key == "pos":
             return []  # logged with the quaternion and as the trail
         if key == "quat":
             return [(DRONE.format(w=w, d=d), "transform", (pos[:, d], v[:, d])) for d in drones]
         if key == "action":
             return [(ACTION.format(w=w, d=d), "scalars", v[:, d]) for d in drones]
-        if key == "target_vel":
-            return [(TARGET_VEL.format(w=w, d=d), "arrow", (pos[:, d], v[:, d])) for d in drones]
-        if key in ("goal", "reference_now"):
-            return [((GOAL if key == "goal" else REFERENCE_NOW).format(w=w), "points", v.reshape(len(v), -1, 3))]
-        if key == "pad":
-            return [(PAD.format(w=w), "disk", v)]
         entity = {"reward": REWARD, "is_success": SUCCESS, "episode": EPISODE}.get(key, key)
         return [(entity.format(w=w), "scalars", v.reshape(len(v), -1).astype(np.float64))]
 
@@ -251,19 +257,41 @@ class RolloutRecorder:
                 )
 
     def _columns(self, kind: str, values: Any) -> Any:  # noqa: ANN401
-        rr, n = self._rr, len(values)
+        if kind == "visual":
+            return self._visual_columns(values, len(jax.tree.leaves(values)[0]))
+        rr = self._rr
         if kind == "transform":
             return rr.Transform3D.columns(translation=values[0], quaternion=values[1])
         if kind == "scalars":
             return rr.Scalars.columns(scalars=values)
-        if kind == "points":
-            return rr.Points3D.columns(positions=values.reshape(-1, 3)).partition([values.shape[1]] * n)
-        if kind == "arrow":
-            return rr.Arrows3D.columns(origins=values[0], vectors=values[1])
-        assert kind == "disk", kind
-        sizes = np.tile([[self.pad_radius, self.pad_radius, 0.002]], (n, 1))
-        colors = np.tile([[40, 160, 40, 255]], (n, 1))
-        return rr.Ellipsoids3D.columns(centers=values, half_sizes=sizes, colors=colors, fill_mode=["solid"] * n)
+        assert kind == "arrow", kind
+        return rr.Arrows3D.columns(origins=values[0], vectors=values[1])
+
+    def _visual_columns(self, vis: Visual, n: int) -> Any:  # noqa: ANN401
+        """Columns of a `Points`, `Disk` or `Polyline` visual whose fields are (n, ...) over time."""
+        rr = self._rr
+        color = {} if vis.color is None else {"colors": np.tile([[*vis.color, 255]], (n, 1))}
+        if isinstance(vis, Points):
+            k = vis.pos.shape[1]
+            if color:
+                color = {"colors": np.tile([[*vis.color, 255]], (n * k, 1))}
+            return rr.Points3D.columns(positions=vis.pos.reshape(-1, 3), **color).partition([k] * n)
+        if isinstance(vis, Disk):
+            sizes = np.tile([[vis.radius, vis.radius, 0.002]], (n, 1))
+            return rr.Ellipsoids3D.columns(centers=vis.center, half_sizes=sizes, fill_mode=["solid"] * n, **color)
+        assert isinstance(vis, Polyline), type(vis)
+        return rr.LineStrips3D.columns(strips=list(vis.points.astype(np.float32)), **color)
+
+    def _archetype(self, vis: Visual) -> Any:  # noqa: ANN401
+        """A rerun archetype of a `Points`, `Disk` or `Polyline` visual without the time axis, for the static scene."""
+        rr = self._rr
+        color = {} if vis.color is None else {"colors": [list(vis.color)]}
+        if isinstance(vis, Points):
+            return rr.Points3D(np.reshape(vis.pos, (-1, 3)), **color)
+        if isinstance(vis, Disk):
+            return rr.Ellipsoids3D(centers=[vis.center], half_sizes=[[vis.radius, vis.radius, 0.002]],
+                                   fill_mode="solid", **color)  # fmt: skip
+        return rr.LineStrips3D([np.asarray(vis.points)], **color)
 
     def close(self) -> None:
         """Send everything buffered, wait until the sinks have it, and close the recording."""

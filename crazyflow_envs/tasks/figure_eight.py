@@ -12,6 +12,7 @@ from gymnasium import spaces
 
 from crazyflow_envs.base import DroneVecEnv
 from crazyflow_envs.tasks.task import POS_LIMIT, Ranges, Task, TaskState, box, common_terms, sample_start_state
+from crazyflow_envs.visuals import Points, Polyline, Visual
 from sim.state import SimData
 
 
@@ -98,6 +99,15 @@ class FigureEightTask(Task):
         """At the end of a full-length episode, the mean tracking error is below `success_error`."""
         mean_err = task_state["error_sum"] / jnp.maximum(steps, 1)
         return done & (steps >= self.max_episode_steps) & (mean_err < self.success_error)
+
+    def visuals(self, sim: SimData, task_state: TaskState, steps: jax.Array) -> dict[str, Visual]:
+        """The reference point at the current env step."""
+        return {"reference_now": Points(self._reference(steps)[:, None])}
+
+    def static_visuals(self) -> dict[str, Visual]:
+        """One lap of the reference, 201 points."""
+        t = np.linspace(0.0, self.trajectory_time, 201)
+        return {"reference": Polyline(np.asarray(figure_eight(t, self.trajectory_time)))}
 
 
 class FigureEightEnv(DroneVecEnv):

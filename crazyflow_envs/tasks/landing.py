@@ -12,6 +12,7 @@ from gymnasium import spaces
 
 from crazyflow_envs.base import DroneVecEnv
 from crazyflow_envs.tasks.task import POS_LIMIT, Ranges, Task, TaskState, box, common_terms, sample_start_state
+from crazyflow_envs.visuals import Disk, Points, Visual
 from sim.state import SimData
 
 
@@ -103,6 +104,11 @@ class LandingTask(Task):
     def success(self, sim: SimData, task_state: TaskState, steps: jax.Array, done: jax.Array) -> jax.Array:
         """Touched down within `pad_radius` of the pad below `max_touchdown_speed`."""
         return task_state["landed"]
+
+    def visuals(self, sim: SimData, task_state: TaskState, steps: jax.Array) -> dict[str, Visual]:
+        """The pad centre as the goal point, and the pad as a disk of `pad_radius`."""
+        pad = task_state["pad"]
+        return {"goal": Points(pad[:, None]), "pad": Disk(pad, radius=self.pad_radius)}
 
 
 class LandingEnv(DroneVecEnv):

@@ -12,6 +12,7 @@ from gymnasium import spaces
 
 from crazyflow_envs.base import DroneVecEnv
 from crazyflow_envs.tasks.task import POS_LIMIT, Ranges, Task, TaskState, box, common_terms, sample_start_state
+from crazyflow_envs.visuals import Points, Visual
 from sim.state import SimData
 
 
@@ -87,6 +88,10 @@ class ReachPosTask(Task):
     def success(self, sim: SimData, task_state: TaskState, steps: jax.Array, done: jax.Array) -> jax.Array:
         """Held within `success_radius` below `success_speed` for `hold_time` seconds."""
         return task_state["hold"] >= int(round(self.hold_time * self.env_freq))
+
+    def visuals(self, sim: SimData, task_state: TaskState, steps: jax.Array) -> dict[str, Visual]:
+        """The goal point."""
+        return {"goal": Points(task_state["goal"][:, None])}
 
 
 class ReachPosEnv(DroneVecEnv):

@@ -12,6 +12,7 @@ from gymnasium import spaces
 
 from crazyflow_envs.base import DroneVecEnv
 from crazyflow_envs.tasks.task import VEL_LIMIT, Ranges, Task, TaskState, box, common_terms, sample_start_state
+from crazyflow_envs.visuals import Arrows, Visual
 from sim.state import SimData
 
 
@@ -86,6 +87,10 @@ class ReachVelTask(Task):
     def success(self, sim: SimData, task_state: TaskState, steps: jax.Array, done: jax.Array) -> jax.Array:
         """Velocity error below `success_error` for `hold_time` seconds."""
         return task_state["hold"] >= int(round(self.hold_time * self.env_freq))
+
+    def visuals(self, sim: SimData, task_state: TaskState, steps: jax.Array) -> dict[str, Visual]:
+        """The target velocity as an arrow from the drone [m/s]."""
+        return {"target_vel": Arrows(task_state["target_vel"][:, None])}
 
 
 class ReachVelEnv(DroneVecEnv):

@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 from gymnasium import spaces
 
+from crazyflow_envs.visuals import Visual
 from sim import fastmath
 from sim.rotation import quat_from_rotvec, quat_multiply, quat_to_matrix
 from sim.state import SimData
@@ -121,6 +122,16 @@ class Task:
     def success(self, sim: SimData, task_state: TaskState, steps: jax.Array, done: jax.Array) -> jax.Array:
         """(W,) bool `info["is_success"]`."""
         return jnp.zeros(steps.shape, bool)
+
+    # -- recording (crazyflow_envs.visuals) ----------------------------------------------------
+
+    def visuals(self, sim: SimData, task_state: TaskState, steps: jax.Array) -> dict[str, Visual]:
+        """What a recording draws at every logged step: {entity name: visual}, arrays with the world axis."""
+        return {}
+
+    def static_visuals(self) -> dict[str, Visual]:
+        """What a recording draws once per world (arrays without the world axis), e.g. a reference lap."""
+        return {}
 
 
 def sample_start_state(key: jax.Array, sim: SimData, ranges: Ranges) -> SimData:

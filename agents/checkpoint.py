@@ -130,6 +130,19 @@ def sb3_policy(model: Any, normalizer: Any | None = None) -> Policy:  # noqa: AN
     return policy
 
 
+def load_policy_for_env(path: str, env_id: str) -> tuple[Policy, dict[str, Any]]:
+    """The `crazyflow_envs.policy_loaders` entry point `run`: a run's policy and env kwargs, checked against `env_id`.
+
+    `path` is a run folder or a model file in one (`crazyflow_envs.policies.load_policy_file`).
+    """
+    p = Path(path).expanduser()
+    policy, settings = load_run_policy(str(p) if p.is_dir() else None, None if p.is_dir() else str(p))
+    trained_on = settings["env"]["id"]
+    if trained_on != env_id:
+        raise ValueError(f"policy {path!r} was trained on {trained_on}, not {env_id}")
+    return policy, dict(settings["env"].get("kwargs") or {})
+
+
 def load_run_policy(run_dir: str | None, checkpoint: str | None = None) -> tuple[Any, dict[str, Any]]:  # noqa: ANN401
     """A deterministic policy and the run's settings, from a run folder or a checkpoint file."""
     from agents.factory import load_algorithm

@@ -18,11 +18,10 @@ from stable_baselines3.common.vec_env import VecEnv
 
 import crazyflow_envs  # noqa: F401  (registers the env ids)
 from crazyflow_envs.base import DroneVecEnv
+from crazyflow_envs.policies import flatten_obs
+from crazyflow_envs.registration import resolve_id
 
-
-def flatten_obs(obs: dict[str, np.ndarray], keys: Sequence[str]) -> np.ndarray:
-    """Concatenate a batched dict observation (N, ...) into (N, total) float32, in `keys` order."""
-    return np.concatenate([obs[k].reshape(obs[k].shape[0], -1) for k in keys], axis=-1).astype(np.float32)
+__all__ = ["BatchedVecEnv", "SB3VecEnv", "flatten_obs", "make_sb3_vec_env"]
 
 
 class BatchedVecEnv(VecEnv):
@@ -122,8 +121,7 @@ class SB3VecEnv(BatchedVecEnv):
 
 def make_sb3_vec_env(env_id: str, num_envs: int, seed: int | None = None, **env_kwargs: Any) -> SB3VecEnv:
     """An SB3 `VecEnv` of `num_envs` envs of `env_id`, batched in one sim; `seed` seeds the first reset."""
-    if env_id not in gymnasium.registry:
-        raise ValueError(f"env_id={env_id!r} is not registered; expected one of {list(crazyflow_envs.ENV_IDS)}")
+    resolve_id(env_id)  # ValueError for an unknown id; a "module:EnvId" id imports its module
     if "autoreset_mode" in env_kwargs:
         raise ValueError("autoreset_mode is fixed to 'SameStep' for SB3")
     env = gymnasium.make_vec(env_id, num_envs=num_envs, autoreset_mode="SameStep", **env_kwargs)

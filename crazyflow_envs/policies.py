@@ -1,13 +1,16 @@
 """Scripted and loaded policies for rollouts on dict observations: random, zero, hover, trained.
 
 Used by the recording CLI (`python -m crazyflow_envs.record`); a policy maps the env's batched dict
-observation to actions (num_envs, 4).
+observation to actions (num_envs, 4). Trained policies come from a loader that a higher layer
+registers as the `crazyflow_envs.policy_loaders` entry point (`agents.checkpoint`, declared in
+pyproject.toml), so this package imports nothing from `agents`.
 """
 
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from importlib.metadata import entry_points
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -20,6 +23,14 @@ if TYPE_CHECKING:
 
 
 Policy = Callable[[dict[str, np.ndarray]], np.ndarray]
+#: Entry-point group of trained-policy loaders: `name = "module:function"`, the function mapping
+#: (run folder or model file, env id) to (policy on flat observations, the run's env kwargs).
+POLICY_LOADERS = "crazyflow_envs.policy_loaders"
+
+
+def flatten_obs(obs: dict[str, np.ndarray], keys: Sequence[str]) -> np.ndarray:
+    """Concatenate a batched dict observation (N, ...) into (N, total) float32, in `keys` order."""
+    return np.concatenate([obs[k].reshape(obs[k].shape[0], -1) for k in keys], axis=-1).astype(np.float32)
 
 
 @functools.partial(jax.jit, static_argnames=("control", "dynamics", "scale", "drone", "freq"))
@@ -93,22 +104,22 @@ POLICIES = ("random", "zero", "hover")
 
 
 def load_policy_file(path: str, env_id: str) -> tuple[Callable[[np.ndarray], np.ndarray], dict[str, Any]]:
-    """Load a trained policy on flat observations and its env kwargs, from a run folder or an SB3 checkpoint in one."""
-    from agents.checkpoint import load_run_policy
+    """A trained policy on flat observations and its env kwargs, from a run folder or a model file in one.
 
-    p = Path(path).expanduser()
-    policy, settings = load_run_policy(str(p) if p.is_dir() else None, None if p.is_dir() else str(p))
-    trained_on = settings["env"]["id"]
-    if trained_on != env_id:
-        raise ValueError(f"policy {path!r} was trained on {trained_on}, not {env_id}")
-    return policy, dict(settings["env"].get("kwargs") or {})
+    Uses the loader registered as the `run` entry point of `POLICY_LOADERS` (the train extra's).
+    """
+    found = entry_points(group=POLICY_LOADERS, name="run")
+    if not found:
+        raise ImportError(
+            f"loading a trained policy needs the train extra (pip install 'crazyflow-envs[train]'), whose "
+            f"{POLICY_LOADERS} entry point 'run' was not found; in a source checkout, reinstall it (pip install -e .)"
+        )
+    return next(iter(found)).load()(str(Path(path).expanduser()), env_id)
 
 
 def make_policy(spec: str | Callable, env: DroneVecEnv, seed: int | None = None) -> Policy:
     """Build a policy on dict observations: "random", "zero", "hover", or a callable on flat observations."""
     if callable(spec):
-        from agents.vec_env import flatten_obs
-
         keys = list(env.single_observation_space.spaces)
         return lambda obs: np.asarray(spec(flatten_obs(obs, keys)), np.float32)
     if spec == "random":

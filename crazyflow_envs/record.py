@@ -27,6 +27,7 @@ from gymnasium.vector import AutoresetMode, VectorWrapper
 
 from crazyflow_envs.policies import POLICIES, Policy, load_policy_file, make_policy
 from crazyflow_envs.recorder import RolloutRecorder, check_output_path, import_rerun
+from crazyflow_envs.registration import resolve_id
 from crazyflow_envs.vector_info import without_masks
 from crazyflow_envs.visuals import Points, Visual, check_visuals
 
@@ -316,7 +317,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     import crazyflow_envs
 
     parser = argparse.ArgumentParser(prog="python -m crazyflow_envs.record", description="Record a rollout to rerun.")
-    parser.add_argument("env_id", help=f"one of {list(crazyflow_envs.ENV_IDS)}")
+    parser.add_argument("env_id", help=f"one of {list(crazyflow_envs.ENV_IDS)}, or 'module:EnvId'")
     parser.add_argument("--out", required=True, help="the .rrd file to write")
     parser.add_argument("--num-envs", type=int, default=4, help="parallel worlds (default 4)")
     parser.add_argument("--steps", type=int, default=250, help="env steps to run (default 250)")
@@ -328,8 +329,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         import_rerun()
-        if args.env_id not in crazyflow_envs.ENV_IDS:
-            raise ValueError(f"unknown env id {args.env_id!r}; expected one of {list(crazyflow_envs.ENV_IDS)}")
+        resolve_id(args.env_id)  # a "module:EnvId" id imports its module
         check_output_path(args.out)
         if args.num_envs < 1 or args.steps < 1:
             raise ValueError("--num-envs and --steps must be >= 1")

@@ -22,6 +22,7 @@ from sim.config import (
     controller_period,
     parse_enum,
 )
+from sim.controllers import controller_model
 from sim.models import check_dynamics, dynamics_model, used_stages
 from sim.params import check_drone, make_params
 from sim.sharding import place, select_devices
@@ -93,6 +94,9 @@ class Sim:
             one fused Triton kernel, `sim/fused.py`: one NVIDIA GPU, built-in stages; a pipeline
             with a user stage falls back to "xla"), or "auto": "pallas" on one NVIDIA GPU, else
             "xla". Pass "xla" on a GPU whose Triton compiler rejects the kernel.
+        controller: None (the Mellinger cascade) or the name of a controller registered with
+            `sim.controllers.register_controller`, whose law replaces one Mellinger law; it runs
+            on the XLA step ("pallas" refuses it, "auto" picks "xla").
     """
 
     def __init__(
@@ -112,6 +116,7 @@ class Sim:
         rng_key: int | jax.Array = 0,
         devices: int | list[jax.Device] | None = None,
         step_kernel: str = "auto",
+        controller: str | None = None,
     ) -> None:
         self._n_worlds = check_count(n_worlds, "n_worlds")
         self._n_drones = check_count(n_drones, "n_drones")
@@ -119,6 +124,7 @@ class Sim:
         self.dynamics = check_dynamics(dynamics)
         self.control = parse_enum(Control, control, "control")
         self.integrator = parse_enum(Integrator, integrator, "integrator")
+        self.controller = None if controller is None else controller_model(controller).name
         if self.control not in dynamics_model(self.dynamics).controls():
             raise ConfigError(
                 f"control={self.control.value!r} needs dynamics='first_principles' or another rotor-level model, "
@@ -167,18 +173,23 @@ class Sim:
         choices = ("auto", "xla", "pallas")
         if step_kernel not in choices:
             raise ConfigError(f"step_kernel must be one of {choices}, got {step_kernel!r}")
+        if step_kernel == "pallas" and self.controller is not None:
+            raise ConfigError(
+                f"step_kernel='pallas' runs the built-in controllers only; controller={self.controller!r} "
+                "runs on step_kernel='xla' (or 'auto')"
+            )
         one_gpu = len(self.devices) == 1 and _is_cuda(self.device)
         if step_kernel == "pallas" and not one_gpu:
             got = f"{len(self.devices)} {self.device.platform} device(s)"
             raise ConfigError(f"step_kernel='pallas' needs exactly one NVIDIA GPU, got {got}")
         if step_kernel == "auto":
-            return "pallas" if one_gpu else "xla"
+            return "pallas" if one_gpu and self.controller is None else "xla"
         return step_kernel
 
     def _default_step_pipeline(self) -> dict[str, StageFn]:
         stages = make_control_stages(
             self.control, self.dynamics, self.drone, self._freq, self.state_freq, self.attitude_freq,
-            self.force_torque_freq, self.body_rate_freq,
+            self.force_torque_freq, self.body_rate_freq, self.controller,
         )  # fmt: skip
         stages["integrate"] = make_integrate_stage(self.dynamics, self.integrator, self._freq)
         stages["clip_floor"] = clip_floor

@@ -18,8 +18,9 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from sim.config import Control, Dynamics, Integrator
+from sim.config import ConfigError, Control, Dynamics, Integrator
 from sim.control import mellinger
+from sim.controllers import LAWS, ControllerModel, controller_model
 from sim.integration import INTEGRATORS
 from sim.models import DynamicsModel, dynamics_model
 from sim.params import floor_clip_z
@@ -361,6 +362,28 @@ clip_floor = make_clip_floor_stage()
 increment_steps = make_increment_steps_stage()
 
 
+@functools.cache
+def make_controller_stage(model: ControllerModel, drone: str, freq: int, rate: int) -> StageFn:
+    """The built-in stage of `model.command`'s level, running `model.law` in place of the built-in law.
+
+    The result is a stage of its own (not a twin-able built-in one), so the fused kernel and the
+    sharded kit never substitute the built-in law for it.
+    """
+    kit = dataclasses.replace(AOS, **{LAWS[model.command]: model.law})
+    inner = {
+        Control.state: lambda: make_state_stage(drone, freq, rate, kit=kit),
+        Control.body_rate: lambda: make_body_rate_stage(freq, rate, kit=kit),
+        Control.attitude: lambda: make_attitude_stage(drone, freq, rate, kit=kit),
+        Control.force_torque: lambda: make_force_torque_stage(drone, freq, rate, kit=kit),
+    }[model.command]()
+
+    def controller_stage(data: SimData) -> SimData:
+        return inner(data)
+
+    controller_stage.__name__ = controller_stage.__qualname__ = f"{model.name}_{model.stage}"
+    return controller_stage
+
+
 def make_control_stages(
     control: Control,
     dynamics: Dynamics | str,
@@ -370,8 +393,9 @@ def make_control_stages(
     attitude_freq: int,
     force_torque_freq: int,
     body_rate_freq: int = 500,
+    controller: str | None = None,
 ) -> dict[str, StageFn]:
-    """Controller stages of a configuration, in execution order."""
+    """Controller stages of a configuration, in execution order; `controller` (registered) replaces one law."""
     stages: dict[str, StageFn] = {}
     if control == Control.state:
         stages["state_control"] = make_state_stage(drone, freq, state_freq)
@@ -379,10 +403,22 @@ def make_control_stages(
         stages["body_rate_control"] = make_body_rate_stage(freq, body_rate_freq)
     if not dynamics_model(dynamics).rotor_level:
         stages["attitude_control"] = make_attitude_commit_stage(freq, attitude_freq)
+    else:
+        if control in (Control.state, Control.body_rate, Control.attitude):
+            stages["attitude_control"] = make_attitude_stage(drone, freq, attitude_freq)
+        if control != Control.rotor_vel:
+            stages["force_torque_control"] = make_force_torque_stage(drone, freq, force_torque_freq)
+        stages["rotor_vel_control"] = rotor_vel_stage
+    if controller is None:
         return stages
-    if control in (Control.state, Control.body_rate, Control.attitude):
-        stages["attitude_control"] = make_attitude_stage(drone, freq, attitude_freq)
-    if control != Control.rotor_vel:
-        stages["force_torque_control"] = make_force_torque_stage(drone, freq, force_torque_freq)
-    stages["rotor_vel_control"] = rotor_vel_stage
+    model = controller_model(controller)
+    runs = model.stage in stages and (model.command != Control.attitude or dynamics_model(dynamics).rotor_level)
+    if not runs:
+        raise ConfigError(
+            f"controller={controller!r} replaces the {model.command.value} law ({LAWS[model.command]}), which "
+            f"control={control.value!r} with dynamics={getattr(dynamics, 'value', dynamics)!r} does not run"
+        )
+    rate = {Control.state: state_freq, Control.body_rate: body_rate_freq, Control.attitude: attitude_freq,
+            Control.force_torque: force_torque_freq}[model.command]  # fmt: skip
+    stages[model.stage] = make_controller_stage(model, drone, freq, rate)
     return stages

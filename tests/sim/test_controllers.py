@@ -1,0 +1,60 @@
+"""The controller registry: a registered law runs in its level's stage, on the XLA step; bad use is a ConfigError."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sim import Control, Sim
+from sim.config import ConfigError
+from sim.controllers import ControllerModel, controller_model, register_controller
+from sim.stages import twin
+
+EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "control" / "speed_limited.py"
+
+
+@pytest.fixture(scope="module")
+def example():
+    spec = importlib.util.spec_from_file_location("example_speed_limited", EXAMPLE)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)  # registers "speed_limited"
+    return module
+
+
+@pytest.mark.integration
+def test_registered_law_caps_the_speed_the_mellinger_law_does_not(example):
+    pos, peak = example.fly_to("speed_limited", (1.0, 0.0, 1.0), seconds=5.0)
+    _, mellinger_peak = example.fly_to(None, (1.0, 0.0, 1.0), seconds=5.0)
+    assert peak < example.V_MAX + 0.15
+    assert mellinger_peak > 2 * example.V_MAX
+    assert abs(pos[0] - 1.0) < 0.1 and abs(pos[1]) < 0.01 and pos[2] > 0.7
+
+
+def test_the_stage_runs_the_law_and_has_no_builtin_twin(example):
+    from sim import soa  # the fused kernel's per-component kit
+
+    sim = Sim(control="state", controller="speed_limited")
+    stage = sim.step_pipeline["state_control"]
+    assert stage is not Sim(control="state").step_pipeline["state_control"]
+    assert twin(stage, soa.SOA) is None  # the fused kernel cannot swap in the Mellinger law
+    assert list(sim.step_pipeline)[:4] == ["state_control", "attitude_control", "force_torque_control",
+                                           "rotor_vel_control"]  # fmt: skip
+    assert Sim(control="state", controller="speed_limited").step_pipeline["state_control"] is stage  # cached
+
+
+def test_bad_use_is_a_config_error(example):
+    with pytest.raises(ConfigError, match="controller='nope' is not registered.*speed_limited"):
+        Sim(control="state", controller="nope")
+    with pytest.raises(ConfigError, match="replaces the state law.*control='attitude'"):
+        Sim(control="attitude", controller="speed_limited")
+    with pytest.raises(ConfigError, match="step_kernel='pallas' runs the built-in controllers only"):
+        Sim(control="state", controller="speed_limited", step_kernel="pallas")
+    with pytest.raises(ConfigError, match="command must be one of"):
+        ControllerModel("x", Control.rotor_vel, example.speed_limited)
+    with pytest.raises(ConfigError, match="built-in cascade"):
+        register_controller(ControllerModel("mellinger", Control.state, example.speed_limited))
+    assert controller_model("speed_limited").law is example.speed_limited
+    np.testing.assert_equal(Sim(control="state").controller, None)

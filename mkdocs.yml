@@ -85,6 +85,7 @@ nav:
       - Integrators: simulator/integrators.md
       - Pipelines and custom stages: simulator/pipelines.md
       - Add a dynamics model: simulator/add-dynamics.md
+      - Add a controller: simulator/add-controller.md
       - Differentiating through the sim: simulator/gradients.md
       - Scene and sensors: simulator/scene.md
       - Sampling MPC: simulator/sampling-mpc.md
@@ -95,6 +96,7 @@ nav:
       - DroneReachVel-v0: tasks/reach_vel.md
       - DroneLanding-v0: tasks/landing.md
       - DroneFigureEightTrajectory-v0: tasks/figure_eight.md
+      - Add a task: tasks/add-task.md
   - Swarm: swarm.md
   - Training with Hydra: training.md
   - Use with your RL library: rl-libraries.md

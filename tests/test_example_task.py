@@ -88,3 +88,18 @@ def test_trains_with_train_py_and_records_the_gate(tmp_path):
     assert json.loads((run / "summary.json").read_text())["env"] == ENV_ID
     entities = {chunk.entity_path for chunk in RrdReader(run / "eval.rrd").stream().to_chunks()}
     assert "/world_0/gate" in entities
+
+
+def test_module_ids_and_bad_registrations_are_clear_errors():
+    from crazyflow_envs.registration import register, resolve_id
+
+    assert resolve_id(ENV_ID) == "DroneGate-v0"
+    assert resolve_id("DroneReachPos-v0") == "DroneReachPos-v0"
+    with pytest.raises(ValueError, match="cannot import module 'examples.tasks.nope'"):
+        resolve_id("examples.tasks.nope:DroneGate-v0")
+    with pytest.raises(ValueError, match="unknown env id 'examples.tasks.gate:DroneNope-v0'"):
+        resolve_id("examples.tasks.gate:DroneNope-v0")
+    with pytest.raises(ValueError, match="env_id must be a non-empty string"):
+        register("", object)
+    with pytest.raises(ValueError, match="vector_entry_point must be a class"):
+        register("DroneX-v0", 3)

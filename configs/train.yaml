@@ -1,12 +1,15 @@
 # python train.py                      PPO on DroneReachPos-v0
 # python train.py env=landing agent=sac seed=3
 # python train.py -m seed=0,1,2
+# python train.py -m sweep=ppo_optuna     optuna search (configs/sweep/ppo_optuna.yaml)
 defaults:
   - train_schema
   - env: reach_pos
   - agent: ppo
   - _self_
   - optional recipe: ${env}_${agent}   # tuned per task and algorithm (configs/recipe/); wins over the values below
+  - sweep: null      # sweep=ppo_optuna: an optuna search (configs/sweep/; needs the `sweep` extra)
+  - launcher: null   # launcher=slurm or launcher=ray: where multirun jobs run (configs/launcher/)
   - override hydra/job_logging: none   # no train.log; library log lines (JAX's backend probing) stay quiet
 
 seed: 0

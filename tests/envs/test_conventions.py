@@ -294,15 +294,15 @@ def test_env_card_states_the_box_layout(env_id):
 
 
 def _wrapped_chain(vectorization_mode: str) -> gymnasium.vector.VectorEnv:
-    from gymnasium.wrappers import vector as vw
+    """The chain docs/rl-libraries.md shows (examples/clients/gymnasium_wrappers.py)."""
+    import importlib.util
+    from pathlib import Path
 
-    env = gymnasium.make_vec("DroneReachPos-v0", num_envs=N, vectorization_mode=vectorization_mode,
-                             max_episode_time=0.06)  # fmt: skip
-    env = vw.FlattenObservation(env)
-    env = vw.NormalizeObservation(env)
-    env = vw.NormalizeReward(env)
-    env = vw.RescaleAction(env, min_action=np.float32(-2.0), max_action=np.float32(2.0))
-    return vw.RecordEpisodeStatistics(env)
+    path = Path(__file__).resolve().parents[2] / "examples" / "clients" / "gymnasium_wrappers.py"
+    spec = importlib.util.spec_from_file_location("gymnasium_wrappers_example", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.make_env(N, vectorization_mode, max_episode_time=0.06)
 
 
 @pytest.mark.parametrize("vectorization_mode", ["vector_entry_point", "sync"])

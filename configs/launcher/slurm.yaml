@@ -1,6 +1,6 @@
 # @package _global_
 # Each run of a multirun (`-m`) as one SLURM job, through Hydra's submitit launcher:
-#   pip install hydra-submitit-launcher
+#   pip install -e ".[train,sweep]"   (hydra-submitit-launcher)
 #   python train.py -m launcher=slurm seed=0,1,2,3 hydra.launcher.partition=gpu
 #   python train.py -m launcher=slurm sweep=ppo_optuna hydra.sweeper.n_jobs=8   # 8 trials at a time
 # Jobs start from the submitting folder; their logs go to <sweep dir>/.submitit/.

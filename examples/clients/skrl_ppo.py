@@ -29,7 +29,7 @@ CFG = {
     "agent": {"class": "PPO", "rollouts": 16, "learning_epochs": 4, "mini_batches": 4, "learning_rate": 1e-3,
               "discount_factor": 0.99, "gae_lambda": 0.95,
               "observation_preprocessor": "RunningStandardScaler", "value_preprocessor": "RunningStandardScaler",
-              "experiment": {"directory": "runs/skrl", "write_interval": 0, "checkpoint_interval": 0}},
+              "experiment": {"directory": "runs/skrl", "write_interval": "auto", "checkpoint_interval": "auto"}},
     "trainer": {"class": "SequentialTrainer", "timesteps": 20_000, "headless": True},
 }  # fmt: skip
 

@@ -37,7 +37,7 @@ def test_skrl_ppo_trains_in_both_backends(client_example, backend, tmp_path):
         pytest.importorskip("flax", reason="skrl's JAX backend needs flax")
     agent = client_example("skrl_ppo").main(backend, timesteps=40, num_envs=4, directory=str(tmp_path))
     assert agent.__class__.__name__ == "PPO"
-    assert any(tmp_path.iterdir())  # skrl's experiment folder
+    assert list(tmp_path.glob("*/checkpoints/*")), list(tmp_path.rglob("*"))  # skrl's experiment folder
 
 
 def test_tianshou_dummy_vector_env_collects_whole_episodes(client_example):

@@ -35,3 +35,13 @@ def test_two_trial_optuna_sweep_keeps_both_trials(tmp_path):
     for p in trials:
         assert json.loads((p / "summary.json").read_text())["env_steps"] >= 256
     assert "Best value" in proc.stdout + proc.stderr
+
+
+def test_slurm_launcher_config_composes_with_the_sweep():
+    pytest.importorskip("hydra_plugins.hydra_submitit_launcher", reason="hydra-submitit-launcher is not installed")
+    cmd = [sys.executable, str(ROOT / "train.py"), "launcher=slurm", "sweep=ppo_optuna", "--cfg", "hydra"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=dict(os.environ, PYTHONPATH=str(ROOT)),
+                          timeout=300, cwd=ROOT)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "submitit_launcher.SlurmLauncher" in proc.stdout and "optuna_sweeper.OptunaSweeper" in proc.stdout
+    assert "cpus_per_task: 8" in proc.stdout and "direction: maximize" in proc.stdout

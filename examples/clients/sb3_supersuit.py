@@ -17,16 +17,15 @@ from stable_baselines3 import PPO
 from crazyflow_envs.swarm import parallel_env
 
 
-def main(total_timesteps: int = 100_000, n_drones: int = 4, n_swarms: int = 2, seed: int = 0) -> PPO:
+def main(total_timesteps: int = 100_000, n_drones: int = 4, n_swarms: int = 2) -> PPO:
     """Train PPO on `n_swarms` copies of an `n_drones` swarm; return the model."""
     env = ss.black_death_v3(parallel_env(n_drones=n_drones, max_cycles=400))
     env = ss.pettingzoo_env_to_vec_env_v1(env)
     env = ss.concat_vec_envs_v1(env, n_swarms, num_cpus=0, base_class="stable_baselines3")
-    model = PPO("MlpPolicy", env, n_steps=64, batch_size=64, seed=seed, verbose=0)
+    model = PPO("MlpPolicy", env, n_steps=64, batch_size=64, verbose=0)  # no seed=: SuperSuit's VecEnv has no seed()
     model.learn(total_timesteps)
-    env.close()
-    return model
+    return model  # model.env is the SuperSuit VecEnv; close it when done
 
 
 if __name__ == "__main__":
-    main()
+    main().env.close()

@@ -19,6 +19,7 @@ def test_supersuit_concat_vec_envs_and_sb3_ppo_on_the_swarm(client_example):
     obs = model.env.reset()
     action, _ = model.predict(obs, deterministic=True)
     assert action.shape == (4, 4) and np.all(np.isfinite(action))
+    model.env.close()
 
 
 def test_torchrl_gym_env_gym_wrapper_and_pettingzoo_wrapper(client_example):

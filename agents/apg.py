@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import optax
 
 from agents.jax_policy import PolicySpec, RunningStats, flatten_obs, init_stats, normalize, update_stats
-from crazyflow_envs import core
+from crazyflow_envs import core, draws
 from sim.state import SimData
 from sim.structs import pytree_dataclass
 
@@ -117,7 +117,7 @@ class APG:
             state, alive, discount = carry
             action = self._act(params, stats, self._obs(state))
             if c.action_noise > 0:
-                action = jnp.clip(action + c.action_noise * jax.random.normal(k, action.shape), -1.0, 1.0)
+                action = jnp.clip(action + c.action_noise * draws.normal(k, action.shape), -1.0, 1.0)
             stepped, out = core.evaluate(self.env_cfg, state, core.physics_step(self.env_cfg, state, action), action)
             ended = out["terminated"] | out["truncated"]
             reward = jnp.where(alive, out["reward"], 0.0)

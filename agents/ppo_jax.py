@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import optax
 
 from agents.jax_policy import MLP, PolicySpec, RunningStats, flatten_obs, init_stats, normalize, update_stats
-from crazyflow_envs import core
+from crazyflow_envs import core, draws
 from sim.state import SimData
 from sim.structs import pytree_dataclass
 
@@ -137,7 +137,7 @@ class PPO:
         key, k_act = jax.random.split(state.key)
         mean = actor.apply(state.params["actor"], obs_n)
         std = jnp.exp(state.params["log_std"])
-        action = mean + std * jax.random.normal(k_act, mean.shape)
+        action = mean + std * draws.normal(k_act, mean.shape)
         env, (obs_d, reward, terminated, truncated, info) = core.step(self.env_cfg, state.env, default_sim, action)
         obs = flatten_obs(obs_d, self.obs_keys)
         obs_stats = update_stats(state.obs_stats, obs) if c.norm_obs else state.obs_stats

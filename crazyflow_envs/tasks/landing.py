@@ -10,6 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 from gymnasium import spaces
 
+from crazyflow_envs import draws
 from crazyflow_envs.base import DroneVecEnv
 from crazyflow_envs.tasks.task import POS_LIMIT, Ranges, Task, TaskState, box, common_terms, sample_start_state
 from sim.state import SimData
@@ -59,7 +60,7 @@ class LandingTask(Task):
         """Random start state and pad position."""
         k_start, k_pad = jax.random.split(key)
         pad = task_state["pad"]
-        xy = jax.random.uniform(k_pad, (pad.shape[0], 2), pad.dtype, ranges["pad_min"], ranges["pad_max"])
+        xy = draws.uniform(k_pad, (pad.shape[0], 2), pad.dtype, ranges["pad_min"], ranges["pad_max"])
         sim = sample_start_state(k_start, sim, ranges)
         new = self.init_state(pad.shape[0]) | {"pad": pad.at[:, :2].set(xy).at[:, 2].set(0.0)}
         return sim, new | {"last_vz": sim.states.vel[:, 0, 2]}

@@ -10,6 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 from gymnasium import spaces
 
+from crazyflow_envs import draws
 from crazyflow_envs.base import DroneVecEnv
 from crazyflow_envs.tasks.task import POS_LIMIT, Ranges, Task, TaskState, box, common_terms, sample_start_state
 from sim.state import SimData
@@ -56,7 +57,7 @@ class ReachPosTask(Task):
     def reset(self, key: jax.Array, sim: SimData, task_state: TaskState, ranges: Ranges) -> tuple[SimData, TaskState]:
         """Random start state and goal."""
         k_start, k_goal = jax.random.split(key)
-        goal = jax.random.uniform(
+        goal = draws.uniform(
             k_goal, task_state["goal"].shape, task_state["goal"].dtype, ranges["goal_min"], ranges["goal_max"]
         )
         return sample_start_state(k_start, sim, ranges), {"goal": goal, "hold": jnp.zeros_like(task_state["hold"])}

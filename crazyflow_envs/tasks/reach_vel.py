@@ -10,6 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 from gymnasium import spaces
 
+from crazyflow_envs import draws
 from crazyflow_envs.base import DroneVecEnv
 from crazyflow_envs.tasks.task import VEL_LIMIT, Ranges, Task, TaskState, box, common_terms, sample_start_state
 from sim.state import SimData
@@ -57,7 +58,7 @@ class ReachVelTask(Task):
         """Random start state and target velocity."""
         k_start, k_goal = jax.random.split(key)
         tv = task_state["target_vel"]
-        target = jax.random.uniform(k_goal, tv.shape, tv.dtype, ranges["target_vel_min"], ranges["target_vel_max"])
+        target = draws.uniform(k_goal, tv.shape, tv.dtype, ranges["target_vel_min"], ranges["target_vel_max"])
         return sample_start_state(k_start, sim, ranges), {
             "target_vel": target,
             "hold": jnp.zeros_like(task_state["hold"]),

@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 from gymnasium import spaces
 
+from crazyflow_envs import draws
 from sim import fastmath
 from sim.rotation import quat_from_rotvec, quat_multiply, quat_to_matrix
 from sim.state import SimData
@@ -128,7 +129,7 @@ def sample_start_state(key: jax.Array, sim: SimData, ranges: Ranges) -> SimData:
     s = sim.states
     # One draw for everything: each random call is a handful of kernels, and the autoreset runs
     # this at every env step (BENCHMARKS.md, "Env step").
-    u = jax.random.uniform(key, (s.pos.shape[0], 1, 9), s.pos.dtype)
+    u = draws.uniform(key, (s.pos.shape[0], 1, 9), s.pos.dtype)
     pos = ranges["pos_min"] + u[..., 0:3] * (ranges["pos_max"] - ranges["pos_min"])
     vel = ranges["vel_min"] + u[..., 3:6] * (ranges["vel_max"] - ranges["vel_min"])
     sin_h, cos_h = fastmath.sincos(2 * jnp.pi * u[..., 6:7])  # tilt axis: a uniform horizontal direction

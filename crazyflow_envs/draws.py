@@ -4,7 +4,10 @@ XLA:CPU takes seconds to compile the threefry bit generator for an array whose l
 and not a multiple of the vector width: on the 2-core CPU a (256, 9) uniform took 9.5 s to compile
 and the same 2304 numbers drawn as (2304,) 1.5 s; (256, 4) 3.8 s (BENCHMARKS.md, "Seventh
 session"). JAX numbers the bits of a draw by the flat index of each element (with and without
-`jax_threefry_partitionable`), so the flat draw, reshaped, is the shaped draw bit for bit.
+`jax_threefry_partitionable`), so the flat draw, reshaped, is the shaped draw bit for bit
+(`tests/envs/test_draws.py`). Inside a larger jitted program XLA may fuse the arithmetic around the
+draw differently, so a trained run's numbers can change in the last bits (seed 0 of the ppo_jax
+ReachPos recipe: the same 458,752 steps to 95 %, 0.996 held-out success instead of 1.000).
 """
 
 from __future__ import annotations

@@ -10,10 +10,11 @@ follows the logged commands, so it has forgotten its guess when the scored part 
 Parameters are fitted as log-scale factors on their starting values (Adam from `optax`, then a
 few Levenberg-Marquardt steps with the Jacobian from forward-mode differentiation), so every
 entry keeps its sign and an entry that is zero at the start stays zero (the model's structure,
-e.g. the off-diagonal drag terms, is kept); `thrust_offset`, zero for every shipped drone, is
-fitted additively in units of the hover thrust. Mass, inertia, arm length and the thrust limits
-come from the starting model: weigh and measure them, the log cannot separate them from the
-coefficients.
+e.g. the off-diagonal drag terms, is kept); `FIT_MASKS` holds the entries a log cannot separate
+at their starting values (the linear terms of first principles' thrust and torque curves).
+`thrust_offset`, zero for every shipped drone, is fitted additively in units of the hover
+thrust. Mass, inertia, arm length and the thrust limits come from the starting model: weigh and
+measure them, the log cannot separate them from the coefficients.
 """
 
 from __future__ import annotations
@@ -46,6 +47,21 @@ FIT_FIELDS = {
 }  # fmt: skip
 #: Fields fitted additively, in units of the hover thrust (the others as log-scale factors).
 ADDITIVE_FIELDS = ("thrust_offset",)
+#: Entries of a fitted field that stay at the starting model's value (False): the linear terms of
+#: first principles' thrust and torque curves, k1 and c1. Over the rotor speeds a flight spans
+#: (about 9,000 to 23,000 RPM on a cf2x) W and W^2 are nearly collinear: fitted together, k1 and
+#: k2 moved 4 % against each other while the curve held to 1 % (docs/simulator/sysid.md). The
+#: W^2 terms carry 85 % (thrust) and 95 % (torque) of the curve at hover; k1 and c1 come from
+#: the thrust-stand fit of the starting drone.
+FIT_MASKS = {
+    Dynamics.first_principles: {"thrust_coef": (False, False, True), "torque_coef": (False, False, True)},
+}
+
+
+def fit_mask(dynamics: Dynamics, field: str, shape: tuple[int, ...]) -> np.ndarray:
+    """Boolean mask of the fitted entries of `field` (all True unless `FIT_MASKS` says otherwise)."""
+    mask = FIT_MASKS.get(dynamics, {}).get(field)
+    return np.ones(shape, bool) if mask is None else np.broadcast_to(np.asarray(mask, bool), shape)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -224,13 +240,16 @@ def fit(log: FlightLog, start: DroneFile, config: FitConfig | None = None, verbo
     test = make_windows(log, split, len(log), warmup, horizon, stride)
 
     base = params_from_table(start.table, 1, 1)
+    f32 = base.mass.dtype
     hover = float(base.mass[0, 0, 0]) * float(-base.gravity[0, 0, 2])
     control = Control.rotor_vel if dynamics == Dynamics.first_principles else Control.attitude
+
+    masks = {name: jnp.asarray(fit_mask(dynamics, name, getattr(base, name).shape), f32) for name in fields}
 
     def params_of(theta: dict[str, jax.Array]) -> SimParams:
         changes = {}
         for name, t in theta.items():
-            nominal = getattr(base, name)
+            nominal, t = getattr(base, name), t * masks[name]
             changes[name] = nominal + hover * t if name in ADDITIVE_FIELDS else nominal * jnp.exp(t)
         return derive_params(base.replace(**changes))
 

@@ -1,8 +1,8 @@
 """Synthetic flight logs with known parameters: the validation of `sim.sysid.fit`.
 
-A drone with perturbed parameters flies random waypoints under the sim's own state controller
-(Mellinger, position loop at 100 Hz, attitude loop at 500 Hz, like the Crazyflie firmware); the
-log records its state with sensor noise and the command its model took, at a Crazyflie rate.
+A drone with perturbed parameters flies an identification flight (`FlightPlan`) under the sim's
+own state controller (Mellinger, position loop at 100 Hz, attitude loop at 500 Hz, like the
+Crazyflie firmware); the log records its state with sensor noise and the command its model took, at a Crazyflie rate.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from sim.params import FIELD_SOURCES, params_from_table, rpm_for_thrust
 from sim.rotation import quat_from_rotvec, quat_multiply
 from sim.stages import StageFn
 from sim.state import SimData
-from sim.sysid.fit import ADDITIVE_FIELDS, FIT_FIELDS
+from sim.sysid.fit import ADDITIVE_FIELDS, FIT_FIELDS, fit_mask
 from sim.sysid.log import FlightLog, make_log
 
 
@@ -36,7 +36,8 @@ class SensorNoise:
 def perturb(drone: DroneFile, rel: float = 0.2, seed: int = 0) -> DroneFile:
     """`drone` with each fitted entry scaled by a factor uniform in [1 - rel, 1 + rel].
 
-    The additive `thrust_offset` moves by up to `rel / 10` of the hover thrust instead.
+    The additive `thrust_offset` moves by up to `rel / 10` of the hover thrust instead; entries
+    `FIT_MASKS` holds fixed keep their value (the fit takes them from the starting drone).
     """
     rng = np.random.default_rng(seed)
     base = params_from_table(drone.table, 1, 1)
@@ -45,16 +46,46 @@ def perturb(drone: DroneFile, rel: float = 0.2, seed: int = 0) -> DroneFile:
     for field in FIT_FIELDS[drone.dynamics]:
         key = FIELD_SOURCES[field]
         value = np.asarray(table[key], np.float64)
+        mask = fit_mask(drone.dynamics, field, value.shape)
         if field in ADDITIVE_FIELDS:
-            value = value + rng.uniform(-rel, rel, value.shape) * hover / 10
+            value = value + np.where(mask, rng.uniform(-rel, rel, value.shape) * hover / 10, 0.0)
         else:
-            value = value * rng.uniform(1 - rel, 1 + rel, value.shape)
+            value = value * np.where(mask, rng.uniform(1 - rel, 1 + rel, value.shape), 1.0)
         table[key] = value.tolist() if value.ndim else float(value)
     return dataclasses.replace(drone, name=f"{drone.name}_perturbed", table=table)
 
 
-#: Time between the attitude kicks of `fly` [s].
-KICK_PERIOD = 0.15
+@dataclasses.dataclass(frozen=True)
+class FlightPlan:
+    """An identification flight: legs of `hold` seconds, each gliding to the next waypoint.
+
+    The legs cycle through what each parameter needs to be seen (the same plan suits a real
+    sysid flight in a motion-capture room of about 4 x 4 x 2.5 m):
+
+    - a random waypoint in a small box around (0, 0, 1) m, with a random yaw: the attitude and
+      yaw dynamics at moderate speeds;
+    - fast straight passes of `pass_length` along x, then along y (peak speed
+      pi / 2 * pass_length / hold, 3.1 m/s by default): the horizontal drag;
+    - a climb from `z_low` to `z_high` and a descent back: the vertical drag and, with the thrust
+      steps, a wide range of rotor speeds (the W and W^2 terms of the thrust and torque curves
+      separate only over a wide range).
+
+    Throughout, every `kick_period` a random step is added to the attitude setpoint that the
+    position loop wrote: roll and pitch up to `kick_rp` [rad], yaw up to `kick_yaw` [rad],
+    collective thrust up to `kick_thrust` hover thrusts. These doublets excite the attitude,
+    yaw and thrust dynamics at their own time scales, which smooth glides barely do.
+    """
+
+    hold: float = 2.5  # time per leg [s]
+    climb_hold: float = 3.0  # time of the climb and of the descent [s]
+    box: float = 0.6  # half width of the waypoint box in x and y [m]; its z is 0.7 to 1.3 m
+    pass_length: float = 2.5  # length of the fast passes [m]
+    z_low: float = 0.5  # [m]
+    z_high: float = 1.8  # [m]
+    kick_period: float = 0.15  # [s]
+    kick_rp: float = 0.1  # [rad]
+    kick_yaw: float = 0.05  # [rad]
+    kick_thrust: tuple[float, float] = (-0.4, 0.0)  # range of the thrust steps [hover thrusts]
 
 
 def _kick_stage(kicks: np.ndarray, period: int, state_period: int) -> StageFn:
@@ -71,19 +102,42 @@ def _kick_stage(kicks: np.ndarray, period: int, state_period: int) -> StageFn:
     return kick_stage
 
 
-def waypoints(duration: float, hold: float, seed: int) -> np.ndarray:
-    """(n, 4) random [x, y, z m, yaw rad] waypoints, one per `hold` seconds, the first at the start."""
+def waypoints(duration: float, plan: FlightPlan, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Waypoints of `plan`: (n, 4) [x, y, z m, yaw rad], the first at (0, 0, 1) m, and (n - 1,) leg times [s].
+
+    A cycle of nine legs: box point, pass start and end along x, box point, pass along y, box
+    point, climb to `z_high`, descent to `z_low` (these two take `climb_hold`), then the next
+    cycle, with the pass directions reversed. Yaw is random in [-1, 1] rad.
+    """
     rng = np.random.default_rng(seed)
-    n = int(np.ceil(duration / hold)) + 2
-    xyz = rng.uniform([-0.6, -0.6, 0.7, -1.0], [0.6, 0.6, 1.3, 1.0], (n, 4))
-    xyz[0] = [0.0, 0.0, 1.0, 0.0]
-    return xyz
+    n = int(np.ceil(duration / plan.hold)) + 2
+    half = plan.pass_length / 2
+    points = rng.uniform([-plan.box, -plan.box, 0.7, -1.0], [plan.box, plan.box, 1.3, 1.0], (n, 4))
+    legs = np.full(n - 1, plan.hold)
+    for i in range(1, n):
+        leg, sign = i % 9, 1.0 if (i // 9) % 2 else -1.0
+        if leg in (1, 2):  # pass along x
+            points[i, 0] = sign * half * (1 if leg == 2 else -1)
+        elif leg in (4, 5):  # pass along y
+            points[i, 1] = sign * half * (1 if leg == 5 else -1)
+        elif leg in (7, 8):
+            points[i, 2] = plan.z_high if leg == 7 else plan.z_low
+            legs[i - 1] = plan.climb_hold
+    points[0] = [0.0, 0.0, 1.0, 0.0]
+    return points, legs
 
 
-def reference(t: np.ndarray, points: np.ndarray, hold: float) -> np.ndarray:
-    """(len(t), 13) state commands gliding between `points` (cosine blend, with its velocity and acceleration)."""
-    i = (t // hold).astype(int)
-    tau = (t - i * hold) / hold
+def reference(t: np.ndarray, points: np.ndarray, legs: np.ndarray) -> np.ndarray:
+    """(len(t), 13) state commands gliding between `points`, leg i taking `legs[i]` seconds.
+
+    A cosine blend per leg, with its velocity and acceleration as feed-forward.
+    """
+    ends = np.cumsum(legs)
+    if t[-1] >= ends[-1]:
+        raise ValueError(f"the {len(legs)} legs last {ends[-1]:.2f} s, shorter than the {t[-1]:.2f} s asked for")
+    i = np.searchsorted(ends, t, side="right")
+    hold = legs[i]
+    tau = (t - (ends[i] - hold)) / hold
     delta = points[i + 1] - points[i]
     blend, rate, acc = (
         (1 - np.cos(np.pi * tau)) / 2,
@@ -100,23 +154,20 @@ def reference(t: np.ndarray, points: np.ndarray, hold: float) -> np.ndarray:
 
 
 def fly(
-    drone: DroneFile, duration: float = 30.0, log_freq: int = 100, hold: float = 1.5, kick: float = 0.1,
+    drone: DroneFile, duration: float = 30.0, log_freq: int = 100, plan: FlightPlan | None = None,
     noise: SensorNoise | None = None, seed: int = 0,
 ) -> FlightLog:  # fmt: skip
-    """Fly `drone` along random waypoints from hover at (0, 0, 1) m and return the noisy log.
+    """Fly `drone` through the identification flight `plan` from hover at (0, 0, 1) m; return the noisy log.
 
     Args:
         drone: the model that flies (its parameters are the ones a fit should recover).
         duration: logged flight time [s].
         log_freq: log rate [Hz]; must divide the sim rate, 500 Hz.
-        hold: time at each waypoint before the next [s].
-        kick: largest random roll and pitch step [rad] added to the attitude setpoint of the
-            position loop, a new one every `KICK_PERIOD`: they excite the attitude dynamics at
-            their own time scale, which a smooth glide barely does (identification flights fly
-            such doublets on purpose).
+        plan: the flight (default `FlightPlan()`).
         noise: sensor noise (default `SensorNoise()`); `SensorNoise(0, 0, 0, 0)` for none.
-        seed: seed of the waypoints and of the noise.
+        seed: seed of the waypoints, the kicks and the noise.
     """
+    plan = plan or FlightPlan()
     noise = noise or SensorNoise()
     sim = make_sim(drone, control=Control.state, freq=500, state_freq=100, attitude_freq=500, devices=1)
     if sim.freq % log_freq:
@@ -124,11 +175,14 @@ def fly(
     n_sub, n = sim.freq // log_freq, int(round(duration * log_freq))
     data = _hover_start(sim)
     t = np.arange(n) / log_freq
-    state_cmd = reference(t, waypoints(duration, hold, seed), hold)
-    kicks = np.zeros((int(duration / KICK_PERIOD) + 1, 4))
-    kicks[:, :2] = np.random.default_rng(seed + 2).uniform(-kick, kick, (len(kicks), 2))
+    state_cmd = reference(t, *waypoints(duration, plan, seed))
+    base = params_from_table(drone.table, 1, 1)
+    hover = float(base.mass[0, 0, 0]) * float(-base.gravity[0, 0, 2])
+    high = np.array([plan.kick_rp, plan.kick_rp, plan.kick_yaw, plan.kick_thrust[1] * hover])
+    low = np.array([-plan.kick_rp, -plan.kick_rp, -plan.kick_yaw, plan.kick_thrust[0] * hover])
+    kicks = np.random.default_rng(seed + 2).uniform(low, high, (int(duration / plan.kick_period) + 1, 4))
     stages = dict(sim.step_pipeline)
-    kick_stage = _kick_stage(kicks, round(KICK_PERIOD * sim.freq), sim.freq // sim.state_freq)
+    kick_stage = _kick_stage(kicks, round(plan.kick_period * sim.freq), sim.freq // sim.state_freq)
     sim.step_pipeline = {"state_control": stages.pop("state_control"), "kick": kick_stage, **stages}
     step = sim.build_step_fn()
     model_input = "rotor_vel" if drone.dynamics == Dynamics.first_principles else "attitude"
@@ -174,7 +228,8 @@ def _hover_start(sim) -> object:  # noqa: ANN001
 def recovery_errors(truth: DroneFile, fitted: dict, rpm_range: tuple[float, float] | None = None) -> dict[str, float]:
     """Largest error per fitted key: relative for the scaled fields, in hover thrusts for the additive ones.
 
-    Entries that are zero in the truth are skipped (the fit keeps them zero). With `rpm_range`
+    Entries that are zero in the truth are skipped (the fit keeps them zero), and so are those
+    `FIT_MASKS` holds at their starting values. With `rpm_range`
     (first_principles) also `thrust_curve` and `torque_curve`: the largest relative error of the
     fitted polynomial over that range of rotor speeds [RPM]. Over the narrow range a flight
     spans, W and W^2 are nearly collinear, so the curve is pinned down far better than its
@@ -189,8 +244,8 @@ def recovery_errors(truth: DroneFile, fitted: dict, rpm_range: tuple[float, floa
         if field in ADDITIVE_FIELDS:
             out[key] = float(np.max(np.abs(got - true)) / hover)
         else:
-            nonzero = true != 0
-            out[key] = float(np.max(np.abs(got[nonzero] / true[nonzero] - 1.0)))
+            fitted = (true != 0) & fit_mask(truth.dynamics, field, true.shape)
+            out[key] = float(np.max(np.abs(got[fitted] / true[fitted] - 1.0)))
     if rpm_range is not None and truth.dynamics == Dynamics.first_principles:
         rpm = np.linspace(*rpm_range, 100)
         for key, name in (("thrust_coef", "thrust_curve"), ("torque_coef", "torque_curve")):

@@ -65,7 +65,7 @@ class FlightPlan:
     - a random waypoint in a small box around (0, 0, 1) m, with a random yaw: the attitude and
       yaw dynamics at moderate speeds;
     - fast straight passes of `pass_length` along x, then along y (peak speed
-      pi / 2 * pass_length / hold, 3.1 m/s by default): the horizontal drag;
+      pi / 2 * pass_length / hold, 1.6 m/s by default): the horizontal drag;
     - a climb from `z_low` to `z_high` and a descent back: the vertical drag and, with the thrust
       steps, a wide range of rotor speeds (the W and W^2 terms of the thrust and torque curves
       separate only over a wide range).
@@ -73,7 +73,10 @@ class FlightPlan:
     Throughout, every `kick_period` a random step is added to the attitude setpoint that the
     position loop wrote: roll and pitch up to `kick_rp` [rad], yaw up to `kick_yaw` [rad],
     collective thrust up to `kick_thrust` hover thrusts. These doublets excite the attitude,
-    yaw and thrust dynamics at their own time scales, which smooth glides barely do.
+    yaw and thrust dynamics at their own time scales, which smooth glides barely do. The thrust
+    steps only go down (to low rotor speeds): at hover a weak drone (the perturbed ones reach a
+    thrust-to-weight ratio of 1.2 at the firmware's PWM limit) has no margin for upward ones, and
+    it lost control under 0.1 rad yaw steps or 3 m/s passes, hence the gentle defaults.
     """
 
     hold: float = 2.5  # time per leg [s]
@@ -244,8 +247,8 @@ def recovery_errors(truth: DroneFile, fitted: dict, rpm_range: tuple[float, floa
         if field in ADDITIVE_FIELDS:
             out[key] = float(np.max(np.abs(got - true)) / hover)
         else:
-            fitted = (true != 0) & fit_mask(truth.dynamics, field, true.shape)
-            out[key] = float(np.max(np.abs(got[fitted] / true[fitted] - 1.0)))
+            keep = np.asarray((true != 0) & fit_mask(truth.dynamics, field, true.shape))
+            out[key] = float(np.max(np.abs(got[keep] / true[keep] - 1.0)))
     if rpm_range is not None and truth.dynamics == Dynamics.first_principles:
         rpm = np.linspace(*rpm_range, 100)
         for key, name in (("thrust_coef", "thrust_curve"), ("torque_coef", "torque_curve")):

@@ -9,7 +9,7 @@ from sim.drone_file import load_drone_file, make_sim, shipped_drone, write_drone
 from sim.params import make_params
 from sim.sysid import FitConfig, fit, load_log, make_log, save_log
 from sim.sysid.log import body_rates_from_quat
-from sim.sysid.synthetic import SensorNoise, fly, perturb, recovery_errors
+from sim.sysid.synthetic import FlightPlan, SensorNoise, fly, perturb, recovery_errors, reference, waypoints
 
 
 def _log(n: int = 50, rate: float = 100.0):
@@ -83,6 +83,34 @@ def test_bad_drone_files_raise(tmp_path):
         load_drone_file(tmp_path / "missing.toml")
 
 
+@pytest.mark.unit
+def test_flight_plan_glides_through_passes_and_climbs():
+    plan = FlightPlan()
+    points, legs = waypoints(60.0, plan, seed=0)
+    t = np.arange(0.0, 60.0, 0.002)
+    ref = reference(t, points, legs)
+    half = plan.pass_length / 2
+    assert np.abs(ref[:, 0]).max() == pytest.approx(half) and np.abs(ref[:, 1]).max() == pytest.approx(half)
+    assert (ref[:, 2].min(), ref[:, 2].max()) == (pytest.approx(plan.z_low), pytest.approx(plan.z_high))
+    speed = np.linalg.norm(ref[:, 3:6], axis=1).max()
+    assert speed >= np.pi / 2 * plan.pass_length / plan.hold * 0.99
+    # the velocity feed-forward is the derivative of the glide, continuous across the legs
+    np.testing.assert_allclose(np.gradient(ref[:, :3], t, axis=0)[1:-1], ref[1:-1, 3:6], atol=2e-3)
+    with pytest.raises(ValueError, match="shorter than"):
+        reference(np.arange(0.0, 100.0, 0.01), points, legs)
+
+
+@pytest.mark.unit
+def test_perturb_holds_the_linear_curve_terms_the_fit_holds():
+    start = shipped_drone("cf2x_L250", "first_principles")
+    truth = perturb(start, seed=1)
+    for key in ("thrust_coef", "torque_coef"):
+        assert truth.table[key][:2] == start.table[key][:2]  # k0, k1 (c0, c1): sim.sysid.fit.FIT_MASKS
+        assert truth.table[key][2] != start.table[key][2]
+    k2_true, k2_start = truth.table["thrust_coef"][2], start.table["thrust_coef"][2]
+    assert recovery_errors(truth, start.table)["thrust_coef"] == pytest.approx(abs(k2_start / k2_true - 1))
+
+
 def _replay(sim, log, start: int, n: int) -> np.ndarray:
     """Positions (n, 3) of `sim` fed the logged attitude commands from the logged state at `start`."""
     s = sim.data.states
@@ -122,23 +150,25 @@ def test_so_rpy_fit_recovers_a_noise_free_model_and_its_file_flies_it(tmp_path):
 
 
 @pytest.mark.slow
-def test_so_rpy_fit_recovers_parameters_within_2_percent_from_a_noisy_log():
+def test_so_rpy_fit_recovers_parameters_within_3_percent_from_a_noisy_log():
     start = shipped_drone("cf2x_L250", "so_rpy")
     truth = perturb(start, seed=1)
     result = fit(fly(truth, duration=30.0, log_freq=100, seed=2), start)
-    assert max(recovery_errors(truth, result.fitted).values()) < 0.02
+    assert max(recovery_errors(truth, result.fitted).values()) < 0.03  # 2.5 %: docs/simulator/sysid.md
     te0, te1 = result.held_out_error
     assert te1.att < te0.att / 5
 
 
 @pytest.mark.slow
-def test_first_principles_fit_recovers_rotor_dynamics_and_the_thrust_curve():
+def test_first_principles_fit_recovers_thrust_torque_and_rotor_dynamics_within_2_percent():
     start = shipped_drone("cf2x_L250", "first_principles")
     truth = perturb(start, seed=1)
-    log = fly(truth, duration=20.0, log_freq=500, seed=2)
+    log = fly(truth, duration=30.0, log_freq=500, seed=2)
     result = fit(log, start)
-    errs = recovery_errors(truth, result.fitted, (float(log.cmd.min()), float(log.cmd.max())))
-    assert max(errs["rotor_dyn_rise"], errs["rotor_dyn_fall"], errs["thrust_curve"]) < 0.02
-    assert errs["torque_curve"] < 0.05  # yaw excites the drag torque less; see docs/simulator/sysid.md
+    errs = recovery_errors(truth, result.fitted)
+    assert max(errs[k] for k in ("thrust_coef", "torque_coef", "rotor_dyn_rise", "rotor_dyn_fall")) < 0.02
+    # k1 and c1 stay at the starting drone's values (sim.sysid.fit.FIT_MASKS)
+    assert result.fitted["thrust_coef"][1] == pytest.approx(start.table["thrust_coef"][1])
+    assert result.fitted["torque_coef"][1] == pytest.approx(start.table["torque_coef"][1])
     te0, te1 = result.held_out_error
     assert te1.pos_final < te0.pos_final / 5

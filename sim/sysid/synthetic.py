@@ -80,7 +80,8 @@ class FlightPlan:
     """
 
     hold: float = 2.5  # time per leg [s]
-    climb_hold: float = 3.0  # time of the climb and of the descent [s]
+    climb_hold: float = 3.0  # time of the climb [s]
+    descent_hold: float = 3.0  # time of the descent [s]
     box: float = 0.6  # half width of the waypoint box in x and y [m]; its z is 0.7 to 1.3 m
     pass_length: float = 2.5  # length of the fast passes [m]
     z_low: float = 0.5  # [m]
@@ -89,6 +90,35 @@ class FlightPlan:
     kick_rp: float = 0.1  # [rad]
     kick_yaw: float = 0.05  # [rad]
     kick_thrust: tuple[float, float] = (-0.4, 0.0)  # range of the thrust steps [hover thrusts]
+    #: The legs of one cycle, repeated (pass directions reversed every other cycle): "box" (a
+    #: random waypoint in the box), "x_start"/"x_end" and "y_start"/"y_end" (the ends of a pass),
+    #: "climb" (to `z_high`, taking `climb_hold`) and "descent" (to `z_low`, taking `descent_hold`).
+    cycle: tuple[str, ...] = ("box", "x_start", "x_end", "box", "y_start", "y_end", "box", "climb", "descent")
+
+    def __post_init__(self) -> None:
+        bad = [leg for leg in self.cycle if leg not in LEGS]
+        if not self.cycle or bad:
+            raise ValueError(f"cycle must be a non-empty tuple of legs from {LEGS}, got {self.cycle!r}")
+
+
+#: The leg kinds of `FlightPlan.cycle`.
+LEGS = ("box", "x_start", "x_end", "y_start", "y_end", "climb", "descent")
+
+#: The box-only flight: waypoints every 1.5 s in the small box, roll and pitch steps only. It
+#: identifies the so_rpy family's attitude coefficients best (so_rpy within 1.2 % on a 30 s log,
+#: 2.6 % with the full plan's passes and climbs; docs/simulator/sysid.md, "Results").
+BOX_PLAN = FlightPlan(hold=1.5, cycle=("box",), kick_yaw=0.0, kick_thrust=(0.0, 0.0))
+
+#: The flight `fly` (and the CLI) flies for each model by default: the one that identifies it.
+#: first_principles needs the full plan (a wide range of rotor speeds for its thrust and torque
+#: curves, yaw steps for the torque, speed for the drag); the so_rpy family's attitude
+#: coefficients come out best from the box-only flight.
+DEFAULT_PLANS: dict[Dynamics, FlightPlan] = {
+    Dynamics.so_rpy: BOX_PLAN,
+    Dynamics.so_rpy_rotor: BOX_PLAN,
+    Dynamics.so_rpy_rotor_drag: BOX_PLAN,
+    Dynamics.first_principles: FlightPlan(),
+}
 
 
 def _kick_stage(kicks: np.ndarray, period: int, state_period: int) -> StageFn:
@@ -108,24 +138,25 @@ def _kick_stage(kicks: np.ndarray, period: int, state_period: int) -> StageFn:
 def waypoints(duration: float, plan: FlightPlan, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """Waypoints of `plan`: (n, 4) [x, y, z m, yaw rad], the first at (0, 0, 1) m, and (n - 1,) leg times [s].
 
-    A cycle of nine legs: box point, pass start and end along x, box point, pass along y, box
-    point, climb to `z_high`, descent to `z_low` (these two take `climb_hold`), then the next
-    cycle, with the pass directions reversed. Yaw is random in [-1, 1] rad.
+    The legs follow `plan.cycle` (by default nine: box point, pass start and end along x, box
+    point, pass along y, box point, climb to `z_high` in `climb_hold`, descent to `z_low` in
+    `descent_hold`), then the next cycle, with the pass directions reversed. Yaw is random in
+    [-1, 1] rad.
     """
     rng = np.random.default_rng(seed)
-    n = int(np.ceil(duration / plan.hold)) + 2
+    n = int(np.ceil(duration / min(plan.hold, plan.climb_hold, plan.descent_hold))) + 2
     half = plan.pass_length / 2
     points = rng.uniform([-plan.box, -plan.box, 0.7, -1.0], [plan.box, plan.box, 1.3, 1.0], (n, 4))
     legs = np.full(n - 1, plan.hold)
     for i in range(1, n):
-        leg, sign = i % 9, 1.0 if (i // 9) % 2 else -1.0
-        if leg in (1, 2):  # pass along x
-            points[i, 0] = sign * half * (1 if leg == 2 else -1)
-        elif leg in (4, 5):  # pass along y
-            points[i, 1] = sign * half * (1 if leg == 5 else -1)
-        elif leg in (7, 8):
-            points[i, 2] = plan.z_high if leg == 7 else plan.z_low
-            legs[i - 1] = plan.climb_hold
+        leg, sign = plan.cycle[i % len(plan.cycle)], 1.0 if (i // len(plan.cycle)) % 2 else -1.0
+        if leg in ("x_start", "x_end"):
+            points[i, 0] = sign * half * (1 if leg == "x_end" else -1)
+        elif leg in ("y_start", "y_end"):
+            points[i, 1] = sign * half * (1 if leg == "y_end" else -1)
+        elif leg in ("climb", "descent"):
+            points[i, 2] = plan.z_high if leg == "climb" else plan.z_low
+            legs[i - 1] = plan.climb_hold if leg == "climb" else plan.descent_hold
     points[0] = [0.0, 0.0, 1.0, 0.0]
     return points, legs
 
@@ -166,11 +197,11 @@ def fly(
         drone: the model that flies (its parameters are the ones a fit should recover).
         duration: logged flight time [s].
         log_freq: log rate [Hz]; must divide the sim rate, 500 Hz.
-        plan: the flight (default `FlightPlan()`).
+        plan: the flight (default: `DEFAULT_PLANS[drone.dynamics]`, the one that identifies the model).
         noise: sensor noise (default `SensorNoise()`); `SensorNoise(0, 0, 0, 0)` for none.
         seed: seed of the waypoints, the kicks and the noise.
     """
-    plan = plan or FlightPlan()
+    plan = plan or DEFAULT_PLANS[drone.dynamics]
     noise = noise or SensorNoise()
     sim = make_sim(drone, control=Control.state, freq=500, state_freq=100, attitude_freq=500, devices=1)
     if sim.freq % log_freq:

@@ -5,11 +5,22 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from sim.config import Dynamics
 from sim.drone_file import load_drone_file, make_sim, shipped_drone, write_drone_file
 from sim.params import make_params
 from sim.sysid import FitConfig, fit, load_log, make_log, save_log
 from sim.sysid.log import body_rates_from_quat
-from sim.sysid.synthetic import FlightPlan, SensorNoise, fly, perturb, recovery_errors, reference, waypoints
+from sim.sysid.synthetic import (
+    BOX_PLAN,
+    DEFAULT_PLANS,
+    FlightPlan,
+    SensorNoise,
+    fly,
+    perturb,
+    recovery_errors,
+    reference,
+    waypoints,
+)
 
 
 def _log(n: int = 50, rate: float = 100.0):
@@ -101,6 +112,19 @@ def test_flight_plan_glides_through_passes_and_climbs():
 
 
 @pytest.mark.unit
+def test_each_model_flies_its_identification_plan_by_default():
+    assert set(DEFAULT_PLANS) == set(Dynamics)
+    assert DEFAULT_PLANS[Dynamics.so_rpy] == BOX_PLAN and DEFAULT_PLANS[Dynamics.first_principles] == FlightPlan()
+    points, legs = waypoints(30.0, BOX_PLAN, seed=0)
+    assert np.abs(points[:, :2]).max() <= BOX_PLAN.box and (legs == BOX_PLAN.hold).all()
+    fast = FlightPlan(climb_hold=1.5, descent_hold=1.2)  # legs shorter than `hold` still cover the flight
+    points, legs = waypoints(60.0, fast, seed=0)
+    assert legs.sum() > 60.0 and set(legs) == {fast.hold, 1.5, 1.2}
+    with pytest.raises(ValueError, match="cycle must be a non-empty tuple of legs"):
+        FlightPlan(cycle=("box", "loop"))
+
+
+@pytest.mark.unit
 def test_perturb_holds_the_linear_curve_terms_the_fit_holds():
     start = shipped_drone("cf2x_L250", "first_principles")
     truth = perturb(start, seed=1)
@@ -150,11 +174,11 @@ def test_so_rpy_fit_recovers_a_noise_free_model_and_its_file_flies_it(tmp_path):
 
 
 @pytest.mark.slow
-def test_so_rpy_fit_recovers_parameters_within_3_percent_from_a_noisy_log():
+def test_so_rpy_fit_recovers_parameters_within_2_percent_from_a_noisy_log():
     start = shipped_drone("cf2x_L250", "so_rpy")
     truth = perturb(start, seed=1)
     result = fit(fly(truth, duration=30.0, log_freq=100, seed=2), start)
-    assert max(recovery_errors(truth, result.fitted).values()) < 0.03  # 2.5 %: docs/simulator/sysid.md
+    assert max(recovery_errors(truth, result.fitted).values()) < 0.02  # 1.1 %, box-only flight: docs/simulator/sysid.md
     te0, te1 = result.held_out_error
     assert te1.att < te0.att / 5
 

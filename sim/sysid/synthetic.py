@@ -111,12 +111,14 @@ BOX_PLAN = FlightPlan(hold=1.5, cycle=("box",), kick_yaw=0.0, kick_thrust=(0.0, 
 
 #: The flight `fly` (and the CLI) flies for each model by default: the one that identifies it.
 #: first_principles needs the full plan (a wide range of rotor speeds for its thrust and torque
-#: curves, yaw steps for the torque, speed for the drag); the so_rpy family's attitude
-#: coefficients come out best from the box-only flight.
+#: curves, yaw steps for the torque, speed for the drag); so_rpy and so_rpy_rotor's attitude
+#: coefficients come out best from the box-only flight. so_rpy_rotor_drag's drag needs the full
+#: plan's passes (drag 3.0 %, attitude 2.3 % on 60 s; box-only: drag 4.7 %, attitude 1.0 % on
+#: 30 s); neither flight gets every key within 2 % (docs/simulator/sysid.md, "Results").
 DEFAULT_PLANS: dict[Dynamics, FlightPlan] = {
     Dynamics.so_rpy: BOX_PLAN,
     Dynamics.so_rpy_rotor: BOX_PLAN,
-    Dynamics.so_rpy_rotor_drag: BOX_PLAN,
+    Dynamics.so_rpy_rotor_drag: FlightPlan(),
     Dynamics.first_principles: FlightPlan(),
 }
 

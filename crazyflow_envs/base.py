@@ -43,7 +43,10 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
         sim_freq: sim step rate [Hz].
         drone: drone parameter set, e.g. "cf2x_L250".
         dynamics: dynamics model of the sim.
-        control: what the action commands: "attitude" (default), "state", "force_torque" or "rotor_vel".
+        control: what the action commands: "attitude" (default), "state", "body_rate", "force_torque"
+            or "rotor_vel".
+        controller: None (the Mellinger cascade) or the name of a control law registered with
+            `sim.controllers.register_controller` for the `control` level (see `sim.Sim`).
         integrator: sim integrator.
         max_episode_time: episode length before truncation [s].
         autoreset_mode: "NextStep" (default), "SameStep" or "Disabled" (or `AutoresetMode`).
@@ -89,6 +92,7 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
         drone: str = "cf2x_L250",
         dynamics: Dynamics | str = Dynamics.so_rpy,
         control: Control | str = Control.attitude,
+        controller: str | None = None,
         integrator: str = "euler",
         max_episode_time: float = 5.0,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
@@ -136,7 +140,7 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
             n_worlds=self.num_envs, n_drones=1, drone=drone, dynamics=dynamics, control=control,
             integrator=integrator, freq=sim_freq, state_freq=min(self.freq, 100) if control == "state" else 100,
             attitude_freq=attitude_freq, device=device, devices=1 if devices is None else devices,
-            step_kernel=step_kernel,
+            step_kernel=step_kernel, controller=controller,
         )  # fmt: skip
         # One device unless asked: an env step's many small outputs cost a buffer per shard, and at 1024 envs
         # on two CPU cores the split was 18 % slower at one substep (BENCHMARKS.md, "Both cores").

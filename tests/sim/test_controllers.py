@@ -58,3 +58,18 @@ def test_bad_use_is_a_config_error(example):
         register_controller(ControllerModel("mellinger", Control.state, example.speed_limited))
     assert controller_model("speed_limited").law is example.speed_limited
     np.testing.assert_equal(Sim(control="state").controller, None)
+
+
+def test_an_env_flies_with_a_registered_controller(example):
+    import gymnasium
+
+    import crazyflow_envs  # noqa: F401  (registers the ids)
+
+    env = gymnasium.make_vec("DroneReachPos-v0", num_envs=2, control="state", controller="speed_limited")
+    assert env.sim.controller == "speed_limited"
+    assert env.sim.step_pipeline["state_control"].__name__ == "speed_limited_state_control"
+    obs, _ = env.reset(seed=0)
+    obs, reward, *_ = env.step(np.zeros(env.action_space.shape, np.float32))
+    assert np.all(np.isfinite(reward))
+    with pytest.raises(ConfigError, match="controller='nope' is not registered"):
+        gymnasium.make_vec("DroneReachPos-v0", num_envs=2, control="state", controller="nope")

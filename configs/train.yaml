@@ -1,5 +1,5 @@
 # python train.py                      PPO on DroneReachPos-v0
-# python train.py env=landing agent=sac seed=3
+# python train.py env=landing seed=3
 # python train.py -m seed=0,1,2
 # python train.py -m sweep=ppo_optuna     optuna search (configs/sweep/ppo_optuna.yaml)
 defaults:

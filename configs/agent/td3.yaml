@@ -1,7 +1,7 @@
 defaults:
   - /agent_schema@_here_
 name: td3
-total_timesteps: 1000000   # ~95 min on 2 CPU cores; no 95 % ReachPos result yet (BENCHMARKS.md, "SAC and TD3")
+total_timesteps: 1000000   # ReachPos has its own recipe (configs/recipe/reach_pos_td3.yaml: 95 % in ~46 min on 2 cores)
 learning_rate: 0.0003
 net_arch: [256, 256]
 activation: relu

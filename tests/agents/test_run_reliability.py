@@ -228,7 +228,7 @@ def test_resume_keeps_the_saved_settings_and_applies_the_budget(tmp_path):
     [
         (["agent.learning_rat=0.1"], "Key 'learning_rat' not in 'AgentSettings'"),
         (["seed=abc"], "seed=abc"),
-        (["env=moon_landing"], "Could not find 'env/moon_landing' (available: figure_eight, landing"),
+        (["env=moon_landing"], "Could not find 'env/moon_landing' (available: figure_eight, gate, landing"),
         (["env=env_schema"], "Could not find 'env/env_schema'"),
         (["agent=agent_schema"], "Could not find 'agent/agent_schema'"),
         (["seed=[1"], "seed=[1"),
@@ -248,7 +248,7 @@ def test_config_errors_are_one_line_and_exit_2_leaving_no_folder(tmp_path, overr
 
 def test_help_and_cfg_still_work():
     out = subprocess.run(_cmd("--help"), capture_output=True, text=True, env=ENV, cwd=ROOT, timeout=300)
-    groups = "env: figure_eight, landing, reach_pos, reach_pos_body_rate, reach_vel, swarm"
+    groups = "env: figure_eight, gate, landing, reach_pos, reach_pos_body_rate, reach_vel, swarm"
     assert out.returncode == 0 and groups in out.stdout
     assert "schema" not in out.stdout.split("== Config ==")[0]
     out = subprocess.run(_cmd("--cfg", "job", "seed=7"), capture_output=True, text=True, env=ENV, cwd=ROOT, timeout=300)

@@ -17,8 +17,9 @@ import gymnasium
 import jax
 import jax.numpy as jnp
 
-from agents.jax_policy import PolicySpec, RunningStats, deterministic_action, flatten_obs
+from agents.jax_policy import PolicySpec, RunningStats, deterministic_action
 from crazyflow_envs import core
+from crazyflow_envs.policies import flatten_obs
 
 
 def make_device_evaluator(

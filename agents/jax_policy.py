@@ -80,11 +80,6 @@ def normalize(stats: RunningStats, x: jax.Array, clip: float) -> jax.Array:
     return jnp.clip((x - stats.mean) / jnp.sqrt(stats.var + 1e-8), -clip, clip)
 
 
-def flatten_obs(obs: dict[str, jax.Array], keys: Sequence[str]) -> jax.Array:
-    """JAX twin of `agents.vec_env.flatten_obs`: (W, total) float32 in `keys` order."""
-    return jnp.concatenate([obs[k].reshape(obs[k].shape[0], -1) for k in keys], axis=-1).astype(jnp.float32)
-
-
 @dataclasses.dataclass(frozen=True)
 class PolicySpec:
     """Everything needed to rebuild a policy network from its parameters.

@@ -15,8 +15,9 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from agents.jax_policy import MLP, PolicySpec, RunningStats, flatten_obs, init_stats, normalize, update_stats
+from agents.jax_policy import MLP, PolicySpec, RunningStats, init_stats, normalize, update_stats
 from crazyflow_envs import core, draws
+from crazyflow_envs.policies import flatten_obs
 from sim.state import SimData
 from sim.structs import pytree_dataclass
 

@@ -28,9 +28,13 @@ Policy = Callable[[dict[str, np.ndarray]], np.ndarray]
 POLICY_LOADERS = "crazyflow_envs.policy_loaders"
 
 
-def flatten_obs(obs: dict[str, np.ndarray], keys: Sequence[str]) -> np.ndarray:
-    """Concatenate a batched dict observation (N, ...) into (N, total) float32, in `keys` order."""
-    return np.concatenate([obs[k].reshape(obs[k].shape[0], -1) for k in keys], axis=-1).astype(np.float32)
+def flatten_obs(obs: dict[str, Any], keys: Sequence[str]) -> Any:  # noqa: ANN401
+    """Concatenate a batched dict observation (N, ...) into (N, total) float32, in `keys` order.
+
+    NumPy in, NumPy out; JAX arrays (traced ones too) in, a JAX array out.
+    """
+    xp = jnp if isinstance(obs[keys[0]], jax.Array) else np
+    return xp.concatenate([obs[k].reshape(obs[k].shape[0], -1) for k in keys], axis=-1).astype(xp.float32)
 
 
 @functools.partial(jax.jit, static_argnames=("control", "dynamics", "scale", "drone", "freq"))

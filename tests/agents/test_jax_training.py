@@ -21,7 +21,6 @@ from agents.apg import APGConfig, make_apg
 from agents.jax_policy import (
     PolicySpec,
     deterministic_action,
-    flatten_obs,
     init_stats,
     load_jax_policy,
     save_policy,
@@ -29,6 +28,7 @@ from agents.jax_policy import (
 )
 from agents.ppo_jax import PPOConfig, make_ppo
 from crazyflow_envs import core
+from crazyflow_envs.policies import flatten_obs
 
 ROOT = Path(__file__).resolve().parents[2]
 N_ENVS = 16

@@ -10,9 +10,8 @@ memories and their resets) is the built-in one. Registered in one line, it is pi
     register_controller(ControllerModel("speed_limited", Control.state, speed_limited))
     sim = Sim(control="state", controller="speed_limited")
 
-It runs on the XLA step. The fused GPU kernel (`sim/fused.py`) holds per-component twins of the
-built-in laws only, so `step_kernel="pallas"` refuses a sim with a registered controller and
-`"auto"` picks XLA for it.
+It runs on the XLA step as it is and in the fused GPU kernel (`sim/fused.py`) in the per-component
+form `sim.lanes.lane_form` derives from it, like the built-in laws.
 """
 
 from __future__ import annotations

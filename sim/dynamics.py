@@ -35,6 +35,11 @@ def _poly2(coef: jax.Array, x: jax.Array) -> jax.Array:
     return coef[..., 0:1] + coef[..., 1:2] * x + coef[..., 2:3] * x * x
 
 
+def rotor_thrusts(params: SimParams, rpm: jax.Array) -> jax.Array:
+    """Thrust of each rotor, k0 + k1 w + k2 w^2 [N], at rotor speeds `rpm` (..., 4) [RPM]."""
+    return _poly2(params.thrust_coef, rpm)
+
+
 def _mix(row: int, per_motor: jax.Array) -> jax.Array:
     """Signed sum over motors with one row of the mixing matrix, (..., 4) -> (...,)."""
     m = [float(x) for x in _MIX[row]]
@@ -62,7 +67,7 @@ def first_principles(state: SimState, rotor_cmd: jax.Array, params: SimParams) -
         rise[..., 0:1] * diff + rise[..., 1:2] * diff_sq,
         fall[..., 0:1] * diff + fall[..., 1:2] * diff_sq,
     )
-    thrusts = _poly2(params.thrust_coef, rpm)  # (..., 4) [N]
+    thrusts = rotor_thrusts(params, rpm)  # (..., 4) [N]
     drags = _poly2(params.torque_coef, rpm)  # (..., 4) [N m]
     rot = quat_to_matrix(state.quat)
     thrust_world = rot[..., :, 2] * jnp.sum(thrusts, axis=-1, keepdims=True)

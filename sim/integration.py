@@ -51,22 +51,42 @@ def _dexpinv(rotvec: jax.Array, ang_vel: jax.Array) -> jax.Array:
     return ang_vel + 0.5 * c + jnp.cross(rotvec, c) / 12.0
 
 
-def integrate_rk4(state: SimState, deriv_fn: DerivFn, dt: float) -> SimState:
+def integrate_rk4(state: SimState, deriv_fn: DerivFn, dt: float, loop: bool = False) -> SimState:
     """Classic Runge-Kutta 4 on the vector states, Munthe-Kaas RK4 on the attitude.
 
     Each stage's body rate is mapped to the rate of the rotation vector that carries q to that
     stage (`_dexpinv`), and the weighted mean of those rates rotates q. Without that map, averaging
     body rates about changing axes drops the attitude, and with it the whole step, to second order.
+
+    Stage i (0-3) evaluates f at x_i (x_0 = state), maps its body rate by dexpinv(c_i dt
+    k_{i-1}.ang_vel) with c = (0, 1/2, 1/2, 1) (the identity for i = 0), adds it with weight
+    (1, 2, 2, 1) / 6 and forms the next stage's point x_{i+1} = U(state, k_i, c_{i+1} dt). With
+    `loop`, the four stages run as one `fori_loop`, so the program holds one copy of the dynamics
+    instead of four (the fused GPU kernel: Triton compiles it several times faster); without, they
+    are unrolled (XLA's CPU step runs that faster).
     """
-    k1 = deriv_fn(state)
-    k2 = deriv_fn(apply_deriv(state, k1, 0.5 * dt))
-    k2 = k2.replace(ang_vel=_dexpinv(0.5 * dt * k1.ang_vel, k2.ang_vel))
-    k3 = deriv_fn(apply_deriv(state, k2, 0.5 * dt))
-    k3 = k3.replace(ang_vel=_dexpinv(0.5 * dt * k2.ang_vel, k3.ang_vel))
-    k4 = deriv_fn(apply_deriv(state, k3, dt))
-    k4 = k4.replace(ang_vel=_dexpinv(dt * k3.ang_vel, k4.ang_vel))
-    avg = jax.tree.map(lambda a, b, c, d: (a + 2.0 * (b + c) + d) / 6.0, k1, k2, k3, k4)
-    return apply_deriv(state, avg, dt)
+    dtype = state.pos.dtype
+
+    def stage(i: int | jax.Array, carry: tuple) -> tuple:
+        x, prev, total = carry
+        # 0/1 flags of the stage index, so that the loop body is one program for every stage
+        first, last, third = (jnp.asarray(i == j).astype(dtype) for j in (0, 3, 2))
+        k = deriv_fn(x)
+        k = k.replace(ang_vel=_dexpinv(dt * (0.5 - 0.5 * first + 0.5 * last) * prev.ang_vel, k.ang_vel))
+        weight = (2.0 - first - last) / 6.0
+        total = jax.tree.map(lambda acc, v: acc + weight * v, total, k)
+        return apply_deriv(state, k, dt * (0.5 + 0.5 * third)), k, total
+
+    zero = jax.tree.map(
+        jnp.zeros_like, SimStateDeriv(state.vel, state.ang_vel, state.vel, state.ang_vel, state.rotor_vel)
+    )
+    carry = (state, zero, zero)
+    if loop:
+        carry = jax.lax.fori_loop(0, 4, stage, carry)
+    else:
+        for i in range(4):
+            carry = stage(i, carry)
+    return apply_deriv(state, carry[2], dt)
 
 
 INTEGRATORS: dict[Integrator, IntegrateFn] = {

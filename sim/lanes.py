@@ -1,19 +1,19 @@
-"""Arithmetic on components, the one form every model of the simulator is written in.
+"""Lanes: the per-component layout of the fused GPU kernel, derived from the array functions.
 
-Each physical model, integrator and controller is written once, over *lanes*: a vector is a
-tuple of arrays, one per component (`Vec`), a matrix a tuple of rows (`Mat`, `m[i][j]` is entry
-(i, j)). Every lane has the batch shape, whatever it is. The fused GPU kernel (`sim/fused.py`)
-runs these functions on lanes it loads from memory, one value per drone of its block; the XLA step
-and the public array functions run the very same functions through the thin adapters at the
-bottom of this module, which split a `(..., k)` array into k lanes and stack the results back.
-XLA fuses the splits and stacks into the surrounding elementwise loop, so the adapters cost no
-memory traffic.
+The simulator's models, integrators and controller laws are written once, as array functions with
+the components last (`(..., 3)` vectors, `(..., 3, 3)` matrices, any leading batch axes): the XLA
+step runs them as they are. The fused GPU kernel (`sim/fused.py`) keeps each component of a
+drone's state in a register instead, so it needs every vector as a tuple of arrays, one per
+component: *lanes* (`Vec`; a matrix is a tuple of rows, `Mat`, `m[i][j]` being entry (i, j)).
+`lane_form(fn)` turns an array function into that form, from its traced program, and the adapters
+`split` / `stack` / `to_lanes` / `from_lanes` convert values between the two layouts.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -21,81 +21,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sim.params import mixing_matrix
-
 Vec = tuple[jax.Array, ...]
 Mat = tuple[Vec, ...]
-
-_MIX = mixing_matrix()  # (3, 4) rows roll, pitch, yaw; NumPy, so its entries are compile-time constants
-
-
-def vsum(v: Sequence[jax.Array]) -> jax.Array:
-    """Sum of the components, left to right."""
-    out = v[0]
-    for x in v[1:]:
-        out = out + x
-    return out
-
-
-def dot(a: Vec, b: Vec) -> jax.Array:
-    """Inner product a . b."""
-    return vsum([x * y for x, y in zip(a, b, strict=True)])
-
-
-def norm(v: Vec) -> jax.Array:
-    """Euclidean norm |v|."""
-    return jnp.sqrt(dot(v, v))
-
-
-def unit(v: Vec) -> Vec:
-    """V / |v|."""
-    n = norm(v)
-    return tuple(x / n for x in v)
-
-
-def add(a: Vec, b: Vec) -> Vec:
-    """A + b."""
-    return tuple(x + y for x, y in zip(a, b, strict=True))
-
-
-def scale(s: float | jax.Array, v: Vec) -> Vec:
-    """S v."""
-    return tuple(s * x for x in v)
-
-
-def axpy(x: Vec, s: float | jax.Array, d: Vec) -> Vec:
-    """X + s d."""
-    return tuple(a + s * b for a, b in zip(x, d, strict=True))
-
-
-def cross(a: Vec, b: Vec) -> Vec:
-    """Cross product a x b of 3-vectors."""
-    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
-
-
-def matvec(m: Mat, v: Vec) -> Vec:
-    """M v."""
-    return tuple(vsum([m[i][j] * v[j] for j in range(len(v))]) for i in range(len(m)))
-
-
-def matvec_t(m: Mat, v: Vec) -> Vec:
-    """M^T v (world-to-body when M is body-to-world)."""
-    return tuple(vsum([m[i][j] * v[i] for i in range(len(m))]) for j in range(len(m[0])))
-
-
-def column(m: Mat, j: int) -> Vec:
-    """Column j of M."""
-    return tuple(row[j] for row in m)
-
-
-def mix(row: int, per_motor: Vec) -> jax.Array:
-    """sum_i M[row, i] x_i over the four motors, M the mixing matrix (rows roll, pitch, yaw)."""
-    return vsum([float(_MIX[row, i]) * per_motor[i] for i in range(4)])
-
-
-def mix_rows(per_axis: Vec) -> Vec:
-    """Per-motor contributions sum_k M[k, i] x_k of (roll, pitch, yaw) terms x."""
-    return tuple(vsum([float(_MIX[k, i]) * per_axis[k] for k in range(3)]) for i in range(4))
 
 
 # Adapters between arrays and lanes ----------------------------------------------------------------
@@ -157,27 +84,208 @@ def _leaf_fields(x: object) -> list[dataclasses.Field]:
     return [f for f in dataclasses.fields(x) if not f.metadata.get("static")]
 
 
-def on_arrays(
-    fn: Callable[..., Any] | None = None, *, results: int = 1, ranks: Sequence[int] = ()
-) -> Callable[..., Any]:
-    """The array form of a function written on lanes: split its arguments, stack its results.
+# The lane form of an array function ---------------------------------------------------------------
+#
+# `lane_form(fn)` derives the per-component form of any function written on arrays: it traces `fn`
+# once for a single drone (arrays of the lanes' component shapes, no batch axes) and evaluates the
+# resulting jaxpr on lanes. Every value of the trace is held as an integer array of the value's
+# shape whose entries point into a pool of lanes (and constants): a `(3,)` value is three lanes, a
+# `(3, 3)` value nine. Slices, stacks, broadcasts and reductions over component axes only move those
+# pointers, and every elementwise primitive is bound once per entry. The arithmetic is therefore the
+# array form's, operation for operation, with no copy of it to keep in step.
 
-    `results` > 1 says that `fn` returns that many separate results (a tuple of them), each
-    stacked on its own; `ranks[i]` = 2 marks positional argument i as a matrix. The lane function
-    stays reachable as `.lanes`.
+#: Primitives that act entry by entry (their operands broadcast to one shape).
+ELEMENTWISE = frozenset(
+    """abs acos acosh add and asin asinh atan atan2 atanh bitcast_convert_type cbrt ceil clamp
+    convert_element_type copy copy_p cos cosh div eq erf erf_inv exp exp2 expm1 floor ge gt imag
+    integer_pow is_finite le log log1p logistic lt max min mul ne neg nextafter not or pow real
+    reduce_precision rem round rsqrt select_n shift_left shift_right_arithmetic shift_right_logical
+    sign sin sinh sqrt square sub tan tanh xor""".split()
+)
+_REDUCERS = {"reduce_sum": "add", "reduce_max": "max", "reduce_min": "min", "reduce_and": "and",
+             "reduce_or": "or", "reduce_prod": "mul"}  # fmt: skip
+_CALLS = ("jaxpr", "call_jaxpr", "fun_jaxpr")  # where call-like primitives keep their body
+
+
+class _Pool(list):
+    """The lanes and constants of one evaluation; a value is an integer array of indices into it."""
+
+    batch: tuple[int, ...] = ()  # the shape of every lane
+
+    def put(self, x: Any) -> int:  # noqa: ANN401
+        self.append(x)
+        return len(self) - 1
+
+    def value(self, shape: tuple[int, ...], items: Callable[[tuple[int, ...]], Any]) -> np.ndarray:
+        """A value of `shape` whose entry at each index is `items(index)`."""
+        out = np.empty(shape, dtype=np.int64)
+        for idx in np.ndindex(shape):
+            out[idx] = self.put(items(idx))
+        return out
+
+    def lanes_of(self, x: Any) -> np.ndarray:  # noqa: ANN401
+        """A lane-tree leaf (a lane, a `Vec`, a `Mat`) as a value."""
+        if isinstance(x, tuple):
+            return np.stack([self.lanes_of(e) for e in x])
+        return np.asarray(self.put(x))
+
+    def constant(self, c: Any) -> np.ndarray:  # noqa: ANN401
+        arr = np.asarray(c)
+        return self.value(arr.shape, lambda idx: arr[idx])
+
+
+def _bind(prim: Any, params: dict, entries: Sequence[Any]) -> Any:  # noqa: ANN401
+    """`prim` on one entry per operand: lanes (JAX arrays) or constants (NumPy), broadcast to the lanes' shape.
+
+    An operation on constants alone is folded here, at trace time.
     """
-    if fn is None:
-        return functools.partial(on_arrays, results=results, ranks=tuple(ranks))
+    if not any(isinstance(e, jax.Array) for e in entries):
+        with jax.ensure_compile_time_eval():
+            return np.asarray(prim.bind(*(jnp.asarray(e) for e in entries), **params))[()]
+    shape = max((np.shape(e) for e in entries), key=len)
+    return prim.bind(*(e if np.shape(e) == shape else jax.lax.broadcast(e, shape) for e in entries), **params)
 
-    def lanes_of(i: int, a: Any) -> Any:  # noqa: ANN401
-        if i < len(ranks) and ranks[i] != 1 and a is not None:
-            return split(jnp.asarray(a), ranks[i])
-        return to_lanes(a)
+
+def _binary(name: str) -> Any:  # noqa: ANN401
+    from jax import lax
+
+    return {"add": lax.add_p, "max": lax.max_p, "min": lax.min_p, "and": lax.and_p, "or": lax.or_p,
+            "mul": lax.mul_p}[name]  # fmt: skip
+
+
+def _apply(pool: _Pool, eqn: Any, ins: list[np.ndarray]) -> list[np.ndarray]:  # noqa: ANN401
+    name, params = eqn.primitive.name, eqn.params
+    if name in ELEMENTWISE:
+        operands = np.broadcast_arrays(*ins)
+        shape = operands[0].shape
+        return [pool.value(shape, lambda idx: _bind(eqn.primitive, params, [pool[x[idx]] for x in operands]))]
+    if name in _REDUCERS:
+        x, axes, fold = ins[0], tuple(params["axes"]), _binary(_REDUCERS[name])
+        kept = [a for a in range(x.ndim) if a not in axes]
+        moved = np.transpose(x, kept + list(axes)).reshape([x.shape[a] for a in kept] + [-1])
+
+        def reduce(idx: tuple[int, ...]) -> Any:  # noqa: ANN401
+            acc = pool[moved[idx][0]]
+            for i in moved[idx][1:]:
+                acc = _bind(fold, {}, [acc, pool[i]])
+            return acc
+
+        return [pool.value(moved.shape[:-1], reduce)]
+    if name == "slice":
+        strides = params["strides"] or (1,) * len(params["start_indices"])
+        index = tuple(
+            slice(a, b, s) for a, b, s in zip(params["start_indices"], params["limit_indices"], strides, strict=True)
+        )
+        return [ins[0][index]]
+    if name == "squeeze":
+        return [np.squeeze(ins[0], axis=tuple(params["dimensions"]))]
+    if name == "broadcast_in_dim":
+        shape, dims = tuple(params["shape"]), tuple(params["broadcast_dimensions"])
+        x = ins[0].reshape([ins[0].shape[dims.index(i)] if i in dims else 1 for i in range(len(shape))])
+        return [np.broadcast_to(x, shape)]
+    if name == "reshape":
+        return [ins[0].reshape(params["new_sizes"])]
+    if name == "transpose":
+        return [np.transpose(ins[0], params["permutation"])]
+    if name == "concatenate":
+        return [np.concatenate(ins, axis=params["dimension"])]
+    if name == "stack":
+        return [np.stack(ins, axis=params["axis"])]
+    if name == "split":
+        return list(np.split(ins[0], np.cumsum(params["sizes"])[:-1], axis=params["axis"]))
+    if name == "scan":
+        return _loop(pool, params, ins)
+    for key in _CALLS:
+        if key in params:
+            body = params[key]
+            jaxpr, consts = (body.jaxpr, body.consts) if hasattr(body, "consts") else (body, ())
+            return _evaluate(pool, jaxpr, [pool.constant(c) for c in consts], ins)
+    raise NotImplementedError(f"sim.lanes.lane_form: no lane rule for the primitive {name!r}")
+
+
+def _loop(pool: _Pool, params: dict, ins: list[np.ndarray]) -> list[np.ndarray]:
+    """A `scan` without inputs (a `fori_loop`) as a loop over the lanes of its carry."""
+    n_consts, n_carry = params["num_consts"], params["num_carry"]
+    if len(ins) != n_consts + n_carry or params["reverse"]:
+        raise NotImplementedError("sim.lanes.lane_form: only a forward scan without xs (a fori_loop) has a lane rule")
+    body, consts, carry = params["jaxpr"], ins[:n_consts], ins[n_consts:]
+    shapes = [c.shape for c in carry]
+
+    # Floating-point entries that are constants (a zero sum, a zero derivative) travel as lanes; the
+    # counter stays a scalar.
+    def carried(x: Any, like: Any) -> jax.Array:  # noqa: ANN401
+        x = jnp.asarray(x, like.dtype)
+        return jnp.broadcast_to(x, pool.batch) if jnp.issubdtype(x.dtype, jnp.floating) else x
+
+    init = [jnp.asarray(pool[i]) for c in carry for i in c.flat]
+    init = [carried(x, x) for x in init]
+
+    def run(flat: list[jax.Array]) -> list[jax.Array]:
+        values, at = [], 0
+        for shape in shapes:
+            n = math.prod(shape)
+            values.append(np.asarray([pool.put(x) for x in flat[at : at + n]], np.int64).reshape(shape))
+            at += n
+        outs = _evaluate(pool, body.jaxpr, [pool.constant(c) for c in body.consts], [*consts, *values])
+        return [carried(pool[i], like) for i, like in zip((i for out in outs for i in out.flat), init, strict=True)]
+
+    final = jax.lax.fori_loop(0, params["length"], lambda _, flat: run(flat), init)
+    lanes = iter(final)
+    return [pool.value(shape, lambda _: next(lanes)) for shape in shapes]
+
+
+def _evaluate(pool: _Pool, jaxpr: Any, consts: list[np.ndarray], args: list[np.ndarray]) -> list[np.ndarray]:  # noqa: ANN401
+    env: dict[Any, np.ndarray] = {}
+
+    def read(v: Any) -> np.ndarray:  # noqa: ANN401
+        return pool.constant(v.val) if hasattr(v, "val") else env[v]
+
+    env.update(zip(jaxpr.constvars, consts, strict=True))
+    env.update(zip(jaxpr.invars, args, strict=True))
+    for eqn in jaxpr.eqns:
+        env.update(zip(eqn.outvars, _apply(pool, eqn, [read(v) for v in eqn.invars]), strict=True))
+    return [read(v) for v in jaxpr.outvars]
+
+
+def _is_lane_leaf(x: object) -> bool:
+    return isinstance(x, tuple)
+
+
+def lane_form(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """The per-component form of `fn`, a function written on arrays with the components last.
+
+    `lane_form(fn)(*args, **kwargs)` takes `fn`'s positional arguments in lane form (a lane, a
+    `Vec`, a `Mat`, or dataclasses of them: `SimState`, `SimParams`) and returns its result in lane
+    form; keyword arguments (controller gains, rates) pass through to `fn` unchanged. `fn` is traced
+    for one drone and its jaxpr evaluated lane by lane, so the fused kernel runs the very arithmetic
+    the XLA step runs.
+    """
+    traced: dict[tuple, tuple] = {}
 
     @functools.wraps(fn)
-    def arrays(*args: Any, **kwargs: Any) -> Any:  # noqa: ANN401
-        out = fn(*(lanes_of(i, a) for i, a in enumerate(args)), **{k: to_lanes(v) for k, v in kwargs.items()})
-        return from_lanes(out) if results == 1 else tuple(from_lanes(o) for o in out)
+    def lanes(*args: Any, **kwargs: Any) -> Any:  # noqa: ANN401
+        leaves, treedef = jax.tree.flatten(list(args), is_leaf=_is_lane_leaf)
+        pool = _Pool()
+        values = [pool.lanes_of(leaf) for leaf in leaves]
+        batch = pool.batch = jnp.shape(pool[0])
+        avals = [jax.ShapeDtypeStruct(v.shape, jnp.result_type(pool[v.flat[0]])) for v in values]
 
-    arrays.lanes = fn  # type: ignore[attr-defined]
-    return arrays
+        key = (treedef, tuple((a.shape, a.dtype) for a in avals), tuple(sorted(kwargs.items())))
+        if key not in traced:  # the fused step traces its body several times: trace `fn` once
+
+            def flat_fn(*flat: jax.Array) -> Any:  # noqa: ANN401
+                return fn(*jax.tree.unflatten(treedef, list(flat)), **kwargs)
+
+            traced[key] = jax.make_jaxpr(flat_fn, return_shape=True)(*avals)
+        closed, out_shape = traced[key]
+        outs = _evaluate(pool, closed.jaxpr, [pool.constant(c) for c in closed.consts], values)
+
+        def to_lanes(x: np.ndarray, dtype: Any) -> Any:  # noqa: ANN401
+            if x.ndim == 0:
+                return jnp.broadcast_to(jnp.asarray(pool[int(x)], dtype), batch)
+            return tuple(to_lanes(x[i], dtype) for i in range(x.shape[0]))
+
+        out_leaves, out_def = jax.tree.flatten(out_shape)
+        return out_def.unflatten([to_lanes(x, like.dtype) for x, like in zip(outs, out_leaves, strict=True)])
+
+    return lanes

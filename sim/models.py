@@ -1,11 +1,8 @@
 """The registry of dynamics models: what the simulator needs to know about each one.
 
-A model is described once, by a `DynamicsModel`: its derivative in array form (the XLA step) and
-per component (the fused GPU kernel), the command it consumes, the parameter table it reads and its
-hover thrust. A model written on lanes with `sim.lanes.on_arrays` gives both forms from one
-function; the built-in models keep a hand-written array form beside their per-component form in
-`sim/soa.py`, because XLA's CPU compiler runs the lane form 3-100x slower (BENCHMARKS.md, "Models
-written once"). Everything that depends on
+A model is described once, by a `DynamicsModel`: its derivative (an array function, which the XLA
+step runs and from which `sim.lanes.lane_form` derives the fused GPU kernel's per-component form),
+the command it consumes, the parameter table it reads and its hover thrust. Everything that depends on
 the model (which controller stages run, which command the integrator reads, which control modes
 are allowed, the hover point the env actions centre on) asks this descriptor instead of branching
 on a model's name. A user's model registered with `register_dynamics` runs through `Sim`, on the
@@ -60,8 +57,8 @@ class DynamicsModel:
 
     Attributes:
         name: the name `Sim(dynamics=...)` takes.
-        deriv: `(state, command, params) -> SimStateDeriv` in array form; write it on lanes and
-            wrap it with `sim.lanes.on_arrays`, which also gives its lane form as `deriv.lanes`.
+        deriv: `(state, command, params) -> SimStateDeriv` on arrays with the components last,
+            broadcasting over leading batch axes (as the models of `sim.dynamics`).
         command: the committed command it consumes: `Control.rotor_vel`, four rotor speeds [RPM]
             (the whole Mellinger chain can drive it), or `Control.attitude`, [roll, pitch, yaw rad,
             collective thrust N] (state and attitude control).
@@ -69,8 +66,6 @@ class DynamicsModel:
         hover_thrust: `params -> (..., 1)` collective thrust command that balances gravity [N].
         hover_rotor_state: `params -> (..., 4)` the `rotor_vel` state of a drone in hover (rotor
             speeds, or a lagged thrust): what a start in the air begins with.
-        lanes: its per-component form for the fused kernel; None: `deriv.lanes` (or, for a built-in
-            model, its function in `sim/soa.py`).
     """
 
     name: str
@@ -79,24 +74,13 @@ class DynamicsModel:
     params: str
     hover_thrust: Callable[[SimParams], jax.Array] = weight
     hover_rotor_state: Callable[[SimParams], jax.Array] = _hover_rpm
-    lanes: Callable | None = None
 
     def __post_init__(self) -> None:
-        if self.lanes is None and not hasattr(self.deriv, "lanes") and self.name not in Dynamics.__members__:
-            raise ConfigError(f"dynamics model {self.name!r}: deriv must be wrapped with sim.lanes.on_arrays")
+        if not callable(self.deriv):
+            raise ConfigError(f"dynamics model {self.name!r}: deriv must be a function, got {self.deriv!r}")
         if self.command not in (Control.rotor_vel, Control.attitude):
             raise ConfigError(f"dynamics model {self.name!r}: command must be Control.rotor_vel or Control.attitude")
         Dynamics(self.params)  # a built-in parameter table
-
-    def lane_fn(self) -> Callable:
-        """The per-component form of the derivative (`sim.lanes`), which the fused kernel runs."""
-        if self.lanes is not None:
-            return self.lanes
-        if hasattr(self.deriv, "lanes"):
-            return self.deriv.lanes
-        from sim import soa  # the built-in models' per-component forms; sim.soa imports the stages
-
-        return soa.DYNAMICS[Dynamics(self.name)]
 
     @property
     def rotor_level(self) -> bool:

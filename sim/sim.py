@@ -94,7 +94,7 @@ class Sim:
             "xla". Pass "xla" on a GPU whose Triton compiler rejects the kernel.
         controller: None (the Mellinger cascade) or the name of a controller registered with
             `sim.controllers.register_controller`, whose law replaces one Mellinger law; it runs
-            on the XLA step ("pallas" refuses it, "auto" picks "xla").
+            on the XLA step and in the fused kernel like the built-in laws.
     """
 
     def __init__(
@@ -171,17 +171,12 @@ class Sim:
         choices = ("auto", "xla", "pallas")
         if step_kernel not in choices:
             raise ConfigError(f"step_kernel must be one of {choices}, got {step_kernel!r}")
-        if step_kernel == "pallas" and self.controller is not None:
-            raise ConfigError(
-                f"step_kernel='pallas' runs the built-in controllers only; controller={self.controller!r} "
-                "runs on step_kernel='xla' (or 'auto')"
-            )
         one_gpu = len(self.devices) == 1 and _is_cuda(self.device)
         if step_kernel == "pallas" and not one_gpu:
             got = f"{len(self.devices)} {self.device.platform} device(s)"
             raise ConfigError(f"step_kernel='pallas' needs exactly one NVIDIA GPU, got {got}")
         if step_kernel == "auto":
-            return "pallas" if one_gpu and self.controller is None else "xla"
+            return "pallas" if one_gpu else "xla"
         return step_kernel
 
     def _default_step_pipeline(self) -> dict[str, StageFn]:

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from typing import Any
 
 import jax
@@ -48,9 +48,11 @@ class ArrayKit:
         any_due: whether any world of `due` is due (a traced boolean); None: controllers are not
             gated, they run at every sim step and select per world (`SHARDED`).
         dynamics: `dynamics(model)`, the derivative of a `sim.models.DynamicsModel` in this layout.
-        integrators: the integrators of `sim.integration`.
+        integrate: `integrate(model, integrator, dt)`, the `(state, command, params) -> state` of
+            one integrator step of a `sim.models.DynamicsModel` in this layout.
         state2attitude, body_rate2attitude, attitude2force_torque, force_torque2rotor_vel: the
             Mellinger controller's stages.
+        lower: `lower(fn)`, an array function (a registered control law) in this layout.
     """
 
     take: Callable[[Any, int, int], Any]
@@ -62,11 +64,12 @@ class ArrayKit:
     clip: Callable[[Any, Any, Any], Any]
     any_due: Callable[[jax.Array], jax.Array] | None
     dynamics: Callable[[DynamicsModel], Callable]
-    integrators: Mapping[Integrator, Callable]
+    integrate: Callable[[DynamicsModel, Integrator, float], Callable]
     state2attitude: Callable
     body_rate2attitude: Callable
     attitude2force_torque: Callable
     force_torque2rotor_vel: Callable
+    lower: Callable[[Callable], Callable]
 
 
 def _select(due: jax.Array | None, new: jax.Array, old: jax.Array) -> jax.Array:
@@ -80,6 +83,21 @@ def _put(v: jax.Array, i: int, x: jax.Array) -> jax.Array:
     return v.at[..., i : i + 1].set(x)
 
 
+def integrate_step(model: DynamicsModel, integrator: Integrator, dt: float, loop: bool = False) -> Callable:
+    """`(state, command, params) -> state`: one `integrator` step of `model` over dt [s], commands held.
+
+    `loop`: an RK4 step runs its stages as a loop (`sim.integration.integrate_rk4`).
+    """
+    integrate = INTEGRATORS[integrator]
+    if integrator == Integrator.rk4:
+        integrate = functools.partial(integrate, loop=loop)
+
+    def step(state: Any, command: Any, params: Any) -> Any:  # noqa: ANN401
+        return integrate(state, lambda s: model.deriv(s, command, params), dt)
+
+    return step
+
+
 AOS = ArrayKit(
     take=lambda v, a, b: v[..., a:b],
     component=lambda v, i: v[..., i : i + 1],
@@ -90,11 +108,12 @@ AOS = ArrayKit(
     clip=jnp.clip,
     any_due=jnp.any,
     dynamics=lambda model: model.deriv,
-    integrators=INTEGRATORS,
+    integrate=integrate_step,
     state2attitude=mellinger.state2attitude,
     body_rate2attitude=mellinger.body_rate2attitude,
     attitude2force_torque=mellinger.attitude2force_torque,
     force_torque2rotor_vel=mellinger.force_torque2rotor_vel,
+    lower=lambda fn: fn,
 )
 
 #: `AOS` for a sim split over several devices. Its controllers are not gated: the gate's "is any
@@ -313,11 +332,10 @@ def dynamics_input(data: SimData, dynamics: Dynamics | str) -> Any:  # noqa: ANN
 @stage_factory
 def make_integrate_stage(dynamics: Dynamics | str, integrator: Integrator, freq: int, kit: ArrayKit) -> StageFn:
     """Advance the state by 1/freq s with `integrator`, commands held constant."""
-    dyn, integrate, dt = kit.dynamics(dynamics_model(dynamics)), kit.integrators[integrator], 1.0 / freq
+    step = kit.integrate(dynamics_model(dynamics), integrator, 1.0 / freq)
 
     def integrate_stage(data: SimData) -> SimData:
-        cmd, params = dynamics_input(data, dynamics), data.params
-        return data.replace(states=integrate(data.states, lambda s: dyn(s, cmd, params), dt))
+        return data.replace(states=step(data.states, dynamics_input(data, dynamics), data.params))
 
     return integrate_stage
 
@@ -362,19 +380,19 @@ clip_floor = make_clip_floor_stage()
 increment_steps = make_increment_steps_stage()
 
 
-@functools.cache
-def make_controller_stage(model: ControllerModel, drone: str, freq: int, rate: int) -> StageFn:
+@stage_factory
+def make_controller_stage(model: ControllerModel, drone: str, freq: int, rate: int, kit: ArrayKit) -> StageFn:
     """The built-in stage of `model.command`'s level, running `model.law` in place of the built-in law.
 
-    The result is a stage of its own (not a twin-able built-in one), so the fused kernel and the
-    sharded kit never substitute the built-in law for it.
+    A stage of its own, named after the law, whose twin for another kit (the fused kernel's) runs
+    the law in that kit's layout (`ArrayKit.lower`).
     """
-    kit = dataclasses.replace(AOS, **{LAWS[model.command]: model.law})
+    with_law = dataclasses.replace(kit, **{LAWS[model.command]: kit.lower(model.law)})
     inner = {
-        Control.state: lambda: make_state_stage(drone, freq, rate, kit=kit),
-        Control.body_rate: lambda: make_body_rate_stage(freq, rate, kit=kit),
-        Control.attitude: lambda: make_attitude_stage(drone, freq, rate, kit=kit),
-        Control.force_torque: lambda: make_force_torque_stage(drone, freq, rate, kit=kit),
+        Control.state: lambda: make_state_stage(drone, freq, rate, kit=with_law),
+        Control.body_rate: lambda: make_body_rate_stage(freq, rate, kit=with_law),
+        Control.attitude: lambda: make_attitude_stage(drone, freq, rate, kit=with_law),
+        Control.force_torque: lambda: make_force_torque_stage(drone, freq, rate, kit=with_law),
     }[model.command]()
 
     def controller_stage(data: SimData) -> SimData:

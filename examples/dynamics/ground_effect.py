@@ -6,40 +6,40 @@ image-vortex estimate ("The effect of the ground on a helicopter rotor in forwar
 
     T_ige / T_oge = 1 / (1 - (R / 4z)^2),
 
-which tends to 1 far from the floor. The model below is first principles (`sim.soa.first_principles`,
-its per-component form) with its collective thrust scaled by that gain (z clamped to R, where the
-estimate stops holding). It is written on lanes (`sim.lanes`: one array per component) and wrapped
-with `on_arrays`, so the same function runs in the XLA step and in the fused GPU kernel, and
-`jax.grad` flows through it.
+which tends to 1 far from the floor. The model below is first principles (`sim.dynamics`) with its
+collective thrust scaled by that gain (z clamped to R, where the estimate stops holding). It is an
+array function like the built-in models: the XLA step runs it as it is, the fused GPU kernel runs
+its per-component form (`sim.lanes.lane_form`, derived from the same function), and `jax.grad`
+flows through it.
 
     python examples/dynamics/ground_effect.py
 """
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from sim import Control, Sim
-from sim import lanes as ln
-from sim.lanes import Vec, on_arrays
+from sim.dynamics import first_principles, rotor_thrusts
 from sim.models import DynamicsModel, register_dynamics
 from sim.params import SimParams
-from sim.soa import first_principles, quat_to_matrix, rotor_thrusts
+from sim.rotation import quat_to_matrix
 from sim.state import SimState, SimStateDeriv
 
 PROP_RADIUS = 0.0225  # Crazyflie 2.x propeller radius [m] (45 mm propellers)
 
 
-@on_arrays
-def ground_effect(s: SimState, rotor_cmd: Vec, p: SimParams) -> SimStateDeriv:
+def ground_effect(s: SimState, rotor_cmd: jax.Array, p: SimParams) -> SimStateDeriv:
     """First principles with the Cheeseman-Bennett ground-effect thrust gain."""
     d = first_principles(s, rotor_cmd, p)
-    z = jnp.maximum(s.pos[2], PROP_RADIUS)
+    z = jnp.maximum(s.pos[..., 2:3], PROP_RADIUS)
     ratio = PROP_RADIUS / (4.0 * z)
-    extra = (1.0 / (1.0 - ratio * ratio) - 1.0) * ln.vsum(rotor_thrusts(p, s.rotor_vel)) / p.mass[0]
-    z_body = ln.column(quat_to_matrix(s.quat), 2)
-    return d.replace(acc=ln.axpy(d.acc, extra, z_body))
+    thrust = jnp.sum(rotor_thrusts(p, s.rotor_vel), axis=-1, keepdims=True)
+    extra = (1.0 / (1.0 - ratio * ratio) - 1.0) * thrust / p.mass
+    z_body = quat_to_matrix(s.quat)[..., :, 2]
+    return d.replace(acc=d.acc + extra * z_body)
 
 
 register_dynamics(DynamicsModel("ground_effect", ground_effect, Control.rotor_vel, "first_principles"))

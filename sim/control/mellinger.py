@@ -14,7 +14,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from sim import fastmath
-from sim.lanes import Vec, on_arrays
 from sim.params import check_drone, controller_table, mixing_matrix
 from sim.rotation import euler_to_matrix, heading, matmul_t, matrix_to_euler, quat_to_matrix
 
@@ -133,16 +132,13 @@ def state2attitude(
     return jnp.concatenate([rpy, thrust], axis=-1), pos_err_i
 
 
-@on_arrays(results=2)
-def body_rate2attitude(quat: Vec, cmd: Vec) -> tuple[Vec, Vec]:
+def body_rate2attitude(quat: jax.Array, cmd: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Body-rate setpoint -> the attitude stage's setpoint and body-rate feed-forward.
 
     The firmware's Mellinger controller has no body-rate mode of its own: a rate setpoint enters
     the attitude loop's angular-velocity error and its derivative (`attitude2force_torque`'s
     `ang_vel_des`), while the loop's attitude terms level the drone at its current yaw. So the
     attitude setpoint is [0, 0, current yaw, thrust] and the feed-forward is the commanded rate.
-    Written once on lanes (`sim.lanes`); this is its array form, `body_rate2attitude.lanes` the
-    per-component one.
 
     Args:
         quat: (..., 4) attitude, scalar-last.
@@ -151,9 +147,9 @@ def body_rate2attitude(quat: Vec, cmd: Vec) -> tuple[Vec, Vec]:
     Returns:
         [roll, pitch, yaw rad, collective thrust N] (..., 4) and the rate setpoint (..., 3) [rad/s].
     """
-    yaw = heading(*quat)
+    yaw = heading(quat[..., 0:1], quat[..., 1:2], quat[..., 2:3], quat[..., 3:4])
     level = jnp.zeros_like(yaw)
-    return (level, level, yaw, cmd[3]), cmd[0:3]
+    return jnp.concatenate([level, level, yaw, cmd[..., 3:4]], axis=-1), cmd[..., 0:3]
 
 
 def _vee_of_antisym(mat: jax.Array) -> jax.Array:

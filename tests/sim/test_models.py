@@ -12,8 +12,7 @@ import pytest
 from test_fused import F32_TOL, assert_close, perturbed
 
 from sim import ConfigError, Control, Sim
-from sim.dynamics import first_principles
-from sim.lanes import on_arrays
+from sim.dynamics import first_principles, so_rpy
 from sim.models import DynamicsModel, dynamics_model, register_dynamics
 from sim.rotation import quat_to_matrix
 from sim.stages import make_refresh_deriv
@@ -81,11 +80,11 @@ def test_gradient_flows_through_a_user_model(example):
 
 
 def test_registry_refuses_bad_models():
-    first_principles = on_arrays(dynamics_model("first_principles").lane_fn())
+    first_principles = dynamics_model("first_principles").deriv
     with pytest.raises(ConfigError, match="built-in"):
         register_dynamics(DynamicsModel("so_rpy", first_principles, Control.rotor_vel, "first_principles"))
-    with pytest.raises(ConfigError, match="on_arrays"):
-        DynamicsModel("plain", lambda s, c, p: None, Control.rotor_vel, "first_principles")
+    with pytest.raises(ConfigError, match="deriv must be a function"):
+        DynamicsModel("plain", None, Control.rotor_vel, "first_principles")
     with pytest.raises(ConfigError, match="command"):
         DynamicsModel("odd", first_principles, Control.state, "first_principles")
     with pytest.raises(ValueError):
@@ -95,9 +94,7 @@ def test_registry_refuses_bad_models():
 
 
 def test_attitude_level_model_refuses_rotor_level_control():
-    model = register_dynamics(
-        DynamicsModel("so_rpy_copy", on_arrays(dynamics_model("so_rpy").lane_fn()), Control.attitude, "so_rpy")
-    )
+    model = register_dynamics(DynamicsModel("so_rpy_copy", lambda s, c, p: so_rpy(s, c, p), Control.attitude, "so_rpy"))
     assert model.controls() == (Control.state, Control.attitude)
     for control in ("body_rate", "force_torque", "rotor_vel"):
         with pytest.raises(ConfigError, match="rotor-level"):
@@ -107,8 +104,8 @@ def test_attitude_level_model_refuses_rotor_level_control():
     for s in (sim, ref):
         s.attitude_control(np.array([[[0.1, 0.0, 0.0, 0.4]]], np.float32))
         s.step(20)
-    # the lane form through the adapter against the hand-written array form: equal up to summation order
-    np.testing.assert_allclose(np.asarray(sim.data.states.pos), np.asarray(ref.data.states.pos), rtol=1e-6, atol=1e-9)
+    # a registered model runs exactly like the built-in one it wraps
+    np.testing.assert_array_equal(np.asarray(sim.data.states.pos), np.asarray(ref.data.states.pos))
 
 
 @pytest.mark.parametrize("dynamics", ["first_principles", "so_rpy_rotor"])

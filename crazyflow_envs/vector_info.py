@@ -2,8 +2,9 @@
 
 `gymnasium.vector.SyncVectorEnv` gives every info key `k` a boolean mask `_k` of shape
 (num_envs,), at every level of nested dicts, saying which envs report `k`; with SAME_STEP
-autoreset, `final_obs` is an object array holding each ended env's own observation (None
-elsewhere) and `final_info` holds the ended envs' step infos, masked by the ended envs. The
+autoreset, a step where some env ended has `final_obs`, an object array holding each ended env's
+own observation (None elsewhere), and `final_info`, the ended envs' step infos masked by the ended
+envs (a step where none ended has neither). The
 batched env computes its info for every world at once, so one mask serves every key of a level:
 it is shared, read-only, and costs no copy per key.
 """
@@ -90,6 +91,8 @@ def gym_info(info: dict[str, Any], present: Any) -> dict[str, Any]:  # noqa: ANN
         return add_masks(info, present)
     ended = read_only(np.asarray(info["_final_info"]))
     top = {k: v for k, v in info.items() if k not in ("final_obs", "_final_obs", "final_info", "_final_info")}
+    if not ended.any():  # as SyncVectorEnv: no `final_*` keys in a step where no env ended
+        return add_masks(top, present)
     return add_masks(top, present) | {
         "final_obs": per_env(info["final_obs"], ended),
         "_final_obs": ended,

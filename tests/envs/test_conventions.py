@@ -41,6 +41,11 @@ def _native(mode: str, **kwargs) -> gymnasium.vector.VectorEnv:
     return gymnasium.make_vec("DroneReachPos-v0", num_envs=N, max_episode_time=0.06, autoreset_mode=mode, **kwargs)
 
 
+def _dtypes(info: dict) -> dict:
+    """The dtype of every array of `info`, nested dicts included (`final_obs`, one object per env, left out)."""
+    return {k: _dtypes(v) if isinstance(v, dict) else np.asarray(v).dtype for k, v in info.items() if k != "final_obs"}
+
+
 def _key_tree(info: dict) -> dict:
     return {k: _key_tree(v) if isinstance(v, dict) else None for k, v in info.items() if k != "final_obs"}
 
@@ -60,22 +65,30 @@ def test_native_info_has_sync_vector_env_masks_at_every_level(mode):
         step_keys = {k: v for k, v in _key_tree(info).items() if not k.startswith(("final", "_final"))}
         if present.any():
             assert step_keys == {k: v for k, v in _key_tree(ref_info).items() if not k.startswith(("final", "_final"))}
+            # Flags are bool arrays in both (SyncVectorEnv batches a NumPy bool scalar into an object array).
+            assert {k: v for k, v in _dtypes(info).items() if k in step_keys} == {
+                k: v for k, v in _dtypes(ref_info).items() if k in step_keys
+            }
+        ended = out[2] | out[3]
+        # As SyncVectorEnv: `final_obs` and `final_info` exactly in SAME_STEP steps where an env ended.
+        assert {k for k in info if k.startswith(("final", "_final"))} == {
+            k for k in ref_info if k.startswith(("final", "_final"))
+        }
         if "final_info" in ref_info:
             assert _key_tree(info["final_info"]) == _key_tree(ref_info["final_info"])
-        ended = out[2] | out[3]
+            assert _dtypes(info["final_info"]) == _dtypes(ref_info["final_info"])
         _assert_masked({k: v for k, v in info.items() if not k.startswith("final")}, present)
-        if mode == "SameStep":
+        if mode == "SameStep" and ended.any():
             np.testing.assert_array_equal(info["_final_obs"], ended)
             np.testing.assert_array_equal(info["_final_info"], ended)
-            if ended.any():
-                _assert_masked(info["final_info"], ended, "final_info")
-                assert info["final_obs"].dtype == object and info["final_obs"].shape == (N,)
-                for i in range(N):
-                    if ended[i]:
-                        assert native.single_observation_space.contains(info["final_obs"][i])
-                        assert set(info["final_obs"][i]) == set(ref_info["final_obs"][i])
-                    else:
-                        assert info["final_obs"][i] is None
+            _assert_masked(info["final_info"], ended, "final_info")
+            assert info["final_obs"].dtype == object and info["final_obs"].shape == (N,)
+            for i in range(N):
+                if ended[i]:
+                    assert native.single_observation_space.contains(info["final_obs"][i])
+                    assert set(info["final_obs"][i]) == set(ref_info["final_obs"][i])
+                else:
+                    assert info["final_obs"][i] is None
     native.close()
     ref.close()
 

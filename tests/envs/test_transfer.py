@@ -55,6 +55,9 @@ def test_numpy_outputs_equal_the_jax_outputs(mode, n):
         a = rng.uniform(-1, 1, (n, 4)).astype(np.float32)
         a[falling, 3] = -1.0
         ours, ref = per_env_lists(numpy_env.step(a)), jax.device_get(per_env_lists(jax_env.step(a)))
+        if "final_info" in ref[4] and "final_info" not in ours[4]:  # as SyncVectorEnv: no final_* unless an env ended
+            assert not (ours[2] | ours[3]).any()
+            ref = (*ref[:4], {k: v for k, v in ref[4].items() if not k.startswith(("final", "_final"))})
         assert jax.tree.structure(ours) == jax.tree.structure(ref)
         for x, y in zip(jax.tree.leaves(ours), jax.tree.leaves(ref), strict=True):
             assert isinstance(x, np.ndarray) and x.dtype == y.dtype and x.shape == y.shape

@@ -4,27 +4,34 @@
 
 torchrl builds the env from its registered id and reads the spaces into TensorSpecs;
 `check_env_specs` runs a short rollout and compares every tensor with its spec. For many envs, wrap
-`gymnasium.make_vec` (one batched env in this process) rather than `GymEnv(id, num_envs=n)`, which
-starts n worker processes of Gymnasium's `AsyncVectorEnv` (see docs/rl-libraries.md).
+`gymnasium.make_vec` (one batched env in this process) with `autoreset_mode="Disabled"` (torchrl
+resets ended envs itself) rather than `GymEnv(id, num_envs=n)`, which fails (see
+docs/rl-libraries.md). In that mode torchrl reads no info keys unless told to: its
+`default_info_dict_reader` with batched specs adds `is_success` and `crashed` to the data.
 """
 
 from __future__ import annotations
 
 import gymnasium
+import torch
 from tensordict import TensorDict
-from torchrl.envs import GymEnv, GymWrapper, PettingZooWrapper
+from torchrl.data import Categorical
+from torchrl.envs import GymEnv, GymWrapper, PettingZooWrapper, default_info_dict_reader
 from torchrl.envs.utils import check_env_specs
 
 import crazyflow_envs  # noqa: F401 - registers the ids
 from crazyflow_envs.swarm import parallel_env
 
 
-def main(steps: int = 100) -> dict[str, TensorDict]:
+def main(steps: int = 100, num_envs: int = 4) -> dict[str, TensorDict]:
     """Check each env's specs and return a `steps`-step random rollout of each."""
+    vector = GymWrapper(gymnasium.make_vec("DroneReachPos-v0", num_envs=num_envs, autoreset_mode="Disabled"))
+    flag = Categorical(2, (num_envs,), dtype=torch.bool)  # one boolean per env
+    vector.set_info_dict_reader(default_info_dict_reader(["is_success", "crashed"], spec=[flag, flag]))
     rollouts = {}
     for name, env in {
         "single": GymEnv("DroneReachPos-v0"),
-        "vector": GymWrapper(gymnasium.make_vec("DroneReachPos-v0", num_envs=4, autoreset_mode="Disabled")),
+        "vector": vector,
         "swarm": PettingZooWrapper(parallel_env(n_drones=4, max_cycles=400), use_mask=True),
     }.items():
         check_env_specs(env, seed=0)

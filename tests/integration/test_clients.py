@@ -23,12 +23,42 @@ def test_supersuit_concat_vec_envs_and_sb3_ppo_on_the_swarm(client_example):
 
 
 def test_torchrl_gym_env_gym_wrapper_and_pettingzoo_wrapper(client_example):
+    torch = pytest.importorskip("torch")
     pytest.importorskip("torchrl", reason="torchrl is not installed (the clients extra)")
     rollouts = client_example("torchrl_envs").main(steps=6)  # check_env_specs passed for each env
     assert tuple(rollouts["single"].batch_size) == (6,)
     assert tuple(rollouts["vector"].batch_size) == (4, 6)
     assert rollouts["vector"]["next", "difference_to_goal"].shape == (4, 6, 3)
+    assert rollouts["vector"]["next", "is_success"].dtype == torch.bool  # read by the registered info reader
+    assert rollouts["vector"]["next", "crashed"].shape == (4, 6)
     assert tuple(rollouts["swarm"]["next", "drone", "observation"].shape[:2]) == (6, 4)
+
+
+@pytest.mark.xfail(strict=True, raises=(AttributeError, RuntimeError), reason="torchrl 0.15 bug: nested info dicts")
+def test_torchrl_reads_nested_vector_infos_of_a_plain_gymnasium_env():
+    """Why `GymEnv(id, num_envs=n)` fails on our envs (docs/rl-libraries.md), shown without them.
+
+    torchrl's info reader for vector envs (registered by `GymEnv(id, num_envs=n)` and by `GymWrapper`
+    around a SAME_STEP vector env) gives a nested info dict such as our `reward_terms` a plain tensor
+    spec, so its first rollout fails. Strict: once torchrl reads nested infos, this test fails and
+    the docs must change.
+    """
+    gym = pytest.importorskip("gymnasium")
+    pytest.importorskip("torchrl", reason="torchrl is not installed (the clients extra)")
+    from torchrl.envs import GymWrapper
+
+    class NestedInfo(gym.Env):
+        observation_space = gym.spaces.Box(-1, 1, (2,), np.float32)
+        action_space = gym.spaces.Box(-1, 1, (1,), np.float32)
+
+        def reset(self, *, seed=None, options=None):
+            super().reset(seed=seed)
+            return np.zeros(2, np.float32), {"terms": {"a": 0.0}}
+
+        def step(self, action):
+            return np.zeros(2, np.float32), 0.0, False, False, {"terms": {"a": 1.0}}
+
+    GymWrapper(gym.vector.SyncVectorEnv([NestedInfo] * 2, autoreset_mode=gym.vector.AutoresetMode.SAME_STEP))
 
 
 @pytest.mark.parametrize("backend", ["torch", "jax"])

@@ -71,8 +71,17 @@ def test_skrl_ppo_trains_in_both_backends(client_example, backend, tmp_path):
     assert list(tmp_path.glob("*/checkpoints/*")), list(tmp_path.rglob("*"))  # skrl's experiment folder
 
 
-def test_tianshou_dummy_vector_env_collects_whole_episodes(client_example):
+def test_tianshou_ppo_trains_end_to_end(client_example):
     pytest.importorskip("tianshou", reason="tianshou is not installed (the clients extra)")
-    stats, buffer = client_example("tianshou_collect").main(n_step=400, num_envs=2)
-    assert stats.n_collected_steps >= 400 and len(buffer) >= 400
-    assert buffer.obs.shape[1:] == (16,) and np.all(np.isfinite(buffer.obs[: len(buffer)]))
+    epochs = client_example("tianshou_ppo").main(max_epochs=2, epoch_num_steps=1024, num_envs=4, test_episodes=2)
+    assert [e.epoch for e in epochs] == [1, 2]
+    first, last = epochs[0].info_stat, epochs[-1].info_stat
+    assert first.train_step >= 1024 and last.train_step >= 2048  # env steps collected for training
+    assert 0 < first.update_step < last.update_step
+    for e in epochs:
+        losses = e.training_stat.get_loss_stats_dict()
+        assert {"loss", "actor_loss", "vf_loss"} <= set(losses) and np.all(np.isfinite(list(losses.values())))
+        assert e.training_stat.gradient_steps > 0
+        test = e.test_collect_stat
+        assert test.n_collected_episodes == 2 and np.all(np.isfinite(test.returns))
+    assert np.isfinite(last.best_reward) and last.test_episode >= 4  # the initial test and one per epoch

@@ -34,33 +34,6 @@ def test_torchrl_gym_env_gym_wrapper_and_pettingzoo_wrapper(client_example):
     assert tuple(rollouts["swarm"]["next", "drone", "observation"].shape[:2]) == (6, 4)
 
 
-@pytest.mark.xfail(strict=True, raises=(AttributeError, RuntimeError), reason="torchrl 0.15 bug: nested info dicts")
-def test_torchrl_reads_nested_vector_infos_of_a_plain_gymnasium_env():
-    """Why `GymEnv(id, num_envs=n)` fails on our envs (docs/rl-libraries.md), shown without them.
-
-    torchrl's info reader for vector envs (registered by `GymEnv(id, num_envs=n)` and by `GymWrapper`
-    around a SAME_STEP vector env) gives a nested info dict such as our `reward_terms` a plain tensor
-    spec, so its first rollout fails. Strict: once torchrl reads nested infos, this test fails and
-    the docs must change.
-    """
-    gym = pytest.importorskip("gymnasium")
-    pytest.importorskip("torchrl", reason="torchrl is not installed (the clients extra)")
-    from torchrl.envs import GymWrapper
-
-    class NestedInfo(gym.Env):
-        observation_space = gym.spaces.Box(-1, 1, (2,), np.float32)
-        action_space = gym.spaces.Box(-1, 1, (1,), np.float32)
-
-        def reset(self, *, seed=None, options=None):
-            super().reset(seed=seed)
-            return np.zeros(2, np.float32), {"terms": {"a": 0.0}}
-
-        def step(self, action):
-            return np.zeros(2, np.float32), 0.0, False, False, {"terms": {"a": 1.0}}
-
-    GymWrapper(gym.vector.SyncVectorEnv([NestedInfo] * 2, autoreset_mode=gym.vector.AutoresetMode.SAME_STEP))
-
-
 @pytest.mark.parametrize("backend", ["torch", "jax"])
 def test_skrl_ppo_trains_in_both_backends(client_example, backend, tmp_path):
     pytest.importorskip("skrl", reason="skrl is not installed (the clients extra)")

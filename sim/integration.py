@@ -69,24 +69,31 @@ def integrate_rk4(state: SimState, deriv_fn: DerivFn, dt: float, loop: bool = Fa
 
     def stage(i: int | jax.Array, carry: tuple) -> tuple:
         x, prev, total = carry
-        # 0/1 flags of the stage index, so that the loop body is one program for every stage
-        first, last, third = (jnp.asarray(i == j).astype(dtype) for j in (0, 3, 2))
+        # 0/1 flags of the stage index, so that the loop body is one program for every stage; Python
+        # numbers when unrolled, so that the step holds no arithmetic on them
+        first, last, third = (float(i == j) if isinstance(i, int) else (i == j).astype(dtype) for j in (0, 3, 2))
         k = deriv_fn(x)
-        k = k.replace(ang_vel=_dexpinv(dt * (0.5 - 0.5 * first + 0.5 * last) * prev.ang_vel, k.ang_vel))
-        weight = (2.0 - first - last) / 6.0
-        total = jax.tree.map(lambda acc, v: acc + weight * v, total, k)
+        h = dt * (0.5 - 0.5 * first + 0.5 * last)
+        if not isinstance(h, float) or h != 0.0:  # dexpinv(0, w) = w
+            k = k.replace(ang_vel=_dexpinv(h * prev.ang_vel, k.ang_vel))
+        weight = 2.0 - first - last  # (1, 2, 2, 1), divided by 6 after the last stage
+        total = (
+            jax.tree.map(lambda v: weight * v, k)
+            if total is None
+            else jax.tree.map(lambda acc, v: acc + weight * v, total, k)
+        )
         return apply_deriv(state, k, dt * (0.5 + 0.5 * third)), k, total
 
-    zero = jax.tree.map(
-        jnp.zeros_like, SimStateDeriv(state.vel, state.ang_vel, state.vel, state.ang_vel, state.rotor_vel)
-    )
-    carry = (state, zero, zero)
     if loop:
-        carry = jax.lax.fori_loop(0, 4, stage, carry)
+        zero = jax.tree.map(
+            jnp.zeros_like, SimStateDeriv(state.vel, state.ang_vel, state.vel, state.ang_vel, state.rotor_vel)
+        )
+        carry = jax.lax.fori_loop(0, 4, stage, (state, zero, zero))
     else:
+        carry = (state, None, None)
         for i in range(4):
             carry = stage(i, carry)
-    return apply_deriv(state, carry[2], dt)
+    return apply_deriv(state, jax.tree.map(lambda v: v / 6.0, carry[2]), dt)
 
 
 INTEGRATORS: dict[Integrator, IntegrateFn] = {

@@ -20,6 +20,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax import lax
 
 Vec = tuple[jax.Array, ...]
 Mat = tuple[Vec, ...]
@@ -102,8 +103,9 @@ ELEMENTWISE = frozenset(
     reduce_precision rem round rsqrt select_n shift_left shift_right_arithmetic shift_right_logical
     sign sin sinh sqrt square sub tan tanh xor""".split()
 )
-_REDUCERS = {"reduce_sum": "add", "reduce_max": "max", "reduce_min": "min", "reduce_and": "and",
-             "reduce_or": "or", "reduce_prod": "mul"}  # fmt: skip
+#: Reductions over component axes, and the binary primitive each one folds with.
+_REDUCERS = {"reduce_sum": lax.add_p, "reduce_max": lax.max_p, "reduce_min": lax.min_p, "reduce_and": lax.and_p,
+             "reduce_or": lax.or_p, "reduce_prod": lax.mul_p}  # fmt: skip
 _CALLS = ("jaxpr", "call_jaxpr", "fun_jaxpr")  # where call-like primitives keep their body
 
 
@@ -146,13 +148,6 @@ def _bind(prim: Any, params: dict, entries: Sequence[Any]) -> Any:  # noqa: ANN4
     return prim.bind(*(e if np.shape(e) == shape else jax.lax.broadcast(e, shape) for e in entries), **params)
 
 
-def _binary(name: str) -> Any:  # noqa: ANN401
-    from jax import lax
-
-    return {"add": lax.add_p, "max": lax.max_p, "min": lax.min_p, "and": lax.and_p, "or": lax.or_p,
-            "mul": lax.mul_p}[name]  # fmt: skip
-
-
 def _apply(pool: _Pool, eqn: Any, ins: list[np.ndarray]) -> list[np.ndarray]:  # noqa: ANN401
     name, params = eqn.primitive.name, eqn.params
     if name in ELEMENTWISE:
@@ -160,7 +155,7 @@ def _apply(pool: _Pool, eqn: Any, ins: list[np.ndarray]) -> list[np.ndarray]:  #
         shape = operands[0].shape
         return [pool.value(shape, lambda idx: _bind(eqn.primitive, params, [pool[x[idx]] for x in operands]))]
     if name in _REDUCERS:
-        x, axes, fold = ins[0], tuple(params["axes"]), _binary(_REDUCERS[name])
+        x, axes, fold = ins[0], tuple(params["axes"]), _REDUCERS[name]
         kept = [a for a in range(x.ndim) if a not in axes]
         moved = np.transpose(x, kept + list(axes)).reshape([x.shape[a] for a in kept] + [-1])
 

@@ -67,9 +67,12 @@ def test_mellinger_laws_on_lanes_equal_their_array_form():
     args = [split(x) for x in (s.quat, s.ang_vel, rpyt, err, w, w, 2 * w)]
     got = lane_form(mellinger.attitude2force_torque)(*args, params=gains, ctrl_freq=500)
     assert_tree_equal([lanes.stack(x) for x in got], ref)
-    ft = mellinger.attitude2force_torque(s.quat, s.ang_vel, rpyt, err, w, w, 2 * w, params=gains, ctrl_freq=500)[0]
+    ft = ref[0]
     got = lane_form(mellinger.force_torque2rotor_vel)(split(ft), params=gains)
     assert_tree_equal(lanes.stack(got), mellinger.force_torque2rotor_vel(ft, params=gains))
+    rate_cmd = jnp.tile(jnp.array([0.3, -0.2, 0.5, 0.4]), (5, 1, 1))
+    got = lane_form(mellinger.body_rate2attitude)(split(s.quat), split(rate_cmd))
+    assert_tree_equal([lanes.stack(x) for x in got], mellinger.body_rate2attitude(s.quat, rate_cmd))
 
 
 def test_a_loop_in_an_array_function_becomes_a_loop_over_lanes():

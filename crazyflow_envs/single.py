@@ -14,17 +14,12 @@ from crazyflow_envs.vector_info import strip_masks
 
 
 def _first(tree: Any) -> Any:  # noqa: ANN401
-    """Index 0 of the world axis of every leaf of a (nested) dict of arrays."""
-    return jax.tree.map(lambda x: x[0], tree)
-
-
-def _first_info(info: dict) -> dict:
-    """`_first` of an info dict, with flags as Python `bool`.
+    """Index 0 of the world axis of every leaf of a (nested) dict of arrays; flags as Python `bool`.
 
     Gymnasium's vector envs batch a Python `bool` into a bool array but a NumPy `np.bool_` (not an
     `np.number`) into an object array, which libraries such as torchrl cannot read.
     """
-    return jax.tree.map(lambda x: bool(x[0]) if x.dtype == np.bool_ else x[0], info)
+    return jax.tree.map(lambda x: bool(x[0]) if x.dtype == np.bool_ else x[0], tree)
 
 
 class SingleDroneEnv(gymnasium.Env):
@@ -57,7 +52,7 @@ class SingleDroneEnv(gymnasium.Env):
         if seed is None and self.vec._state is None:
             seed = int(self.np_random.integers(2**31))
         obs, info = self.vec.reset(seed=seed, options=options)
-        return _first(obs), _first_info(info)
+        return _first(obs), _first(info)
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict]:  # noqa: ANN401
         """Advance one env step with `action` of shape (4,)."""
@@ -65,7 +60,7 @@ class SingleDroneEnv(gymnasium.Env):
         if arr.shape != self.action_space.shape:
             raise ValueError(f"action must have shape {self.action_space.shape}, got {arr.shape}")
         obs, reward, terminated, truncated, info = self.vec.step(arr[None])
-        return _first(obs), float(reward[0]), bool(terminated[0]), bool(truncated[0]), _first_info(strip_masks(info))
+        return _first(obs), float(reward[0]), bool(terminated[0]), bool(truncated[0]), _first(strip_masks(info))
 
     def render(self) -> np.ndarray | None:
         """RGB image (render_mode="rgb_array")."""

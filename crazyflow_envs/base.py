@@ -13,14 +13,13 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
-from crazyflow_envs import core, seeding, transfer, vector_info
+from crazyflow_envs import core, seeding, vector_info
 from crazyflow_envs.actions import ACTION_SIZE, ActionScale
-from crazyflow_envs.seeding import from_host, to_host
+from crazyflow_envs.driver import Driver, check_actions, env_sim, override_weights
 from crazyflow_envs.tasks.task import Task, base_obs_space
-from sim import Control, Dynamics, Sim
+from sim import Control, Dynamics
 from sim import randomize as sim_randomize
-from sim.models import check_dynamics, dynamics_model, in_hover
-from sim.packed_step import PackedSpec
+from sim.models import dynamics_model
 
 _RANDOMIZERS = {
     "mass": sim_randomize.randomize_mass,
@@ -134,18 +133,10 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
 
         max_steps = int(round(max_episode_time * self.freq))
         task = dataclasses.replace(task, env_freq=self.freq, max_episode_steps=max_steps)
-        dynamics = check_dynamics(dynamics)
-        attitude_freq = sim_freq if dynamics_model(dynamics).rotor_level else self.freq
-        self.sim = Sim(
-            n_worlds=self.num_envs, n_drones=1, drone=drone, dynamics=dynamics, control=control,
-            integrator=integrator, freq=sim_freq, state_freq=min(self.freq, 100) if control == "state" else 100,
-            attitude_freq=attitude_freq, device=device, devices=1 if devices is None else devices,
-            step_kernel=step_kernel, controller=controller,
+        self.sim = env_sim(
+            self.num_envs, 1, freq=self.freq, sim_freq=sim_freq, drone=drone, dynamics=dynamics, control=control,
+            integrator=integrator, device=device, devices=devices, step_kernel=step_kernel, controller=controller,
         )  # fmt: skip
-        # One device unless asked: an env step's many small outputs cost a buffer per shard, and at 1024 envs
-        # on two CPU cores the split was 18 % slower at one substep (BENCHMARKS.md, "Both cores").
-        # Episodes start in the air: the rotors already turn at hover (rotor speeds, or the lagged thrust).
-        self.sim.default_data = in_hover(self.sim.default_data, self.sim.dynamics)
         self._add_randomizers(randomize_params or {})
         self.cfg = core.EnvConfig(
             task=task,
@@ -155,7 +146,7 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
             max_episode_steps=max_steps,
             autoreset_mode=mode,
             action_scale=action_scale or ActionScale(),
-            weights=tuple(self._weights(task, reward_weights).items()),
+            weights=tuple(override_weights(task.weights, reward_weights).items()),
             sim_step=self.sim.build_step_fn(),
             sim_reset=self.sim.build_reset_fn(),
             compact_reset=len(self.sim.devices) == 1,
@@ -169,15 +160,7 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.single_action_space = spaces.Box(-1.0, 1.0, (ACTION_SIZE,), np.float32)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
-        self._step_fn = core.compiled_step(self.cfg)
-        self._packed_step_fn = core.compiled_packed_step(self.cfg)
-        self._reset_fn = core.compiled_reset(self.cfg)
-        self._state: core.EnvState | None = None  # None before the first reset; stale while `_parts` is newer
-        self._parts: tuple | None = None  # the state packed by `_spec` between NumPy-output steps
-        self._state_is_stale = False
-        self._spec: PackedSpec | None = None
-        self._default_parts: tuple | None = None  # (default SimData, its spec, its parts)
-        self._closed = False
+        self._driver = Driver(self.sim, self.cfg, core.masked_step, core.reset_worlds, core.observe)
 
     # Configuration helpers -------------------------------------------------------------------
 
@@ -189,17 +172,6 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
                 raise ValueError("randomize_params['motor_coef'] needs dynamics='first_principles'")
             low, high = bounds
             self.sim.reset_pipeline[f"randomize_{name}"] = _RANDOMIZERS[name](low, high)
-
-    @staticmethod
-    def _weights(task: Task, overrides: dict[str, float] | None) -> dict[str, float]:
-        weights = dict(task.weights)
-        for k, v in (overrides or {}).items():
-            if k not in weights:
-                raise ValueError(f"reward_weights: unknown term {k!r}; expected one of {sorted(weights)}")
-            if not np.isfinite(v):
-                raise ValueError(f"reward_weights[{k!r}] must be finite, got {v!r}")
-            weights[k] = float(v)
-        return weights
 
     def _validated_ranges(self, current: dict, overrides: dict, what: str) -> dict[str, jax.Array]:
         out = {k: np.asarray(v, np.float64) for k, v in current.items()}
@@ -224,7 +196,7 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict]:
         """Reset all envs (or those in `options["reset_mask"]`); other option keys set reset ranges."""
-        self._check_open()
+        self._driver.check_open()
         # Everything is checked before anything changes: a refused reset leaves the env as it was.
         seed = seeding.check_seed(seed)
         options = dict(options or {})
@@ -234,12 +206,11 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
             self._ranges = self._validated_ranges(current, options, "reset option")
         if seed is not None:
             self._np_random, self._np_random_seed = gymnasium.utils.seeding.np_random(seed)
-        if self._state is None or seed is not None:
+        if not self._driver.started or seed is not None:
             self.sim.seed(seed if seed is not None else int(self.np_random.integers(2**31)))
-            self._set_state(core.init_state(self.cfg, self.sim.data, self._ranges))
+            self._driver.state = core.init_state(self.cfg, self.sim.data, self._ranges)
             mask = self._reset_mask(None)
-        state, obs = self._reset_fn(self.state.replace(ranges=self._ranges), self.sim.default_data, mask)
-        self._set_state(state)
+        obs = self._driver.reset(self.state.replace(ranges=self._ranges), mask)
         self._render_human()
         return self._out(obs), {}
 
@@ -256,75 +227,24 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
     def step(self, actions: Any) -> tuple[Any, Any, Any, Any, dict]:  # noqa: ANN401
         """Step every env with `actions` (num_envs, 4) in [-1, 1].
 
-        Out-of-range values are clipped; non-finite entries are replaced by 0 (hover) and flagged in
-        `info["action_nonfinite"]`, so they never reach another env.
+        Out-of-range values are clipped; an action with a non-finite entry becomes 0 (hover), flagged in
+        `info["action_nonfinite"]`; it never reaches another env.
         """
-        self._check_open()
-        if self._state is None:
+        self._driver.check_open()
+        if not self._driver.started:
             raise RuntimeError("call reset() before step()")
-        actions = self._check_actions(actions)
-        if self.jax_outputs:
-            state, out = self._step_fn(self.state, self.sim.default_data, actions)
-            self._set_state(state)
-        else:
-            out = self._packed_numpy_step(actions)
+        actions = check_actions(actions, (self.num_envs, ACTION_SIZE), self.sim)
+        out = self._driver.step_jax(actions) if self.jax_outputs else self._driver.step_numpy(actions)
         *out, info, present = out
         self._render_human()
         return (*out, vector_info.gym_info(info, present))
-
-    def _packed_numpy_step(self, actions: Any) -> tuple:  # noqa: ANN401
-        # NumPy outputs: the state stays packed from step to step and the outputs come back in one
-        # host copy per dtype; the sim's own view of its data is unpacked only if someone reads it.
-        if self._parts is None:
-            if self._spec is None:
-                self._spec = core.state_spec(self.cfg, self._state, self.sim.default_data, actions)
-            self._parts = core.pack_parts(self._spec, self._state)
-        default_spec, default_parts = self._packed_default()
-        self._parts, buffers, layout = self._packed_step_fn(
-            self._parts, default_parts, actions, spec=self._spec, default_spec=default_spec
-        )
-        self._state_is_stale = True
-        self.sim.data_from(lambda: self.state.sim)
-        return transfer.unpack(layout, jax.device_get(buffers))
-
-    def _set_state(self, state: core.EnvState) -> None:
-        self._state, self._parts, self._state_is_stale = state, None, False
-        self.sim.data = state.sim
-
-    def _packed_default(self) -> tuple[PackedSpec, tuple]:
-        """The sim's default data packed (once per default: it changes only when someone assigns it)."""
-        default = self.sim.default_data
-        if self._default_parts is None or self._default_parts[0] is not default:
-            spec = core.constant_spec(default, self.num_envs)
-            self._default_parts = (default, spec, core.pack_parts(spec, default))
-        return self._default_parts[1], self._default_parts[2]
-
-    def _check_actions(self, actions: Any) -> jax.Array:  # noqa: ANN401
-        expected = (self.num_envs, ACTION_SIZE)
-        if isinstance(actions, jax.Array):
-            arr = actions
-        else:
-            arr = np.asarray(actions)
-            if arr.dtype == object or not (
-                np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)
-            ):
-                raise ValueError(f"actions must be a numeric array of shape {expected}, got dtype {arr.dtype}")
-        if tuple(arr.shape) != expected:
-            raise ValueError(f"actions must have shape {expected}, got {tuple(arr.shape)}")
-        dtype = self._state.prev_action.dtype
-        if isinstance(arr, jax.Array):
-            return self.sim.place(arr.astype(dtype))
-        arr = np.asarray(arr, dtype)
-        # On one device the compiled step takes the NumPy array as an argument, which is cheaper
-        # than a separate transfer first (BENCHMARKS.md, "Latency"); shards need placing.
-        return arr if len(self.sim.devices) == 1 else self.sim.place(arr)
 
     def _out(self, tree: Any) -> Any:  # noqa: ANN401
         return tree if self.jax_outputs else jax.device_get(tree)
 
     def render(self) -> np.ndarray | None:
         """RGB image of world 0 (render_mode="rgb_array"); draws the viewer window in "human" mode."""
-        self._check_open()
+        self._driver.check_open()
         if self.render_mode is None:
             return None
         return self.sim.render(mode=self.render_mode, world=0)
@@ -336,14 +256,7 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
 
     def close(self, **kwargs: Any) -> None:
         """Release the sim; the env cannot be used afterwards."""
-        if not self._closed:
-            self.sim.close()
-            self._closed = True
-            self._state = self._parts = self._default_parts = None
-
-    def _check_open(self) -> None:
-        if self._closed:
-            raise RuntimeError("this env was closed; create a new one")
+        self._driver.close()
 
     # Sub-env access (Gymnasium's `SyncVectorEnv` semantics over one batched env) ---------------
 
@@ -379,14 +292,11 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
 
     def __getstate__(self) -> dict[str, Any]:
         """Constructor arguments, env state and random streams (jitted code and devices are rebuilt)."""
-        running = not self._closed and self._state is not None
         return {
             "init": self._init_args,
             "ranges": jax.device_get(self._ranges),
             "np_random": (self._np_random, self._np_random_seed),
-            "state": to_host(self.state) if running else None,
-            "default": to_host(self.sim.default_data) if running else None,
-            "closed": self._closed,
+            **self._driver.to_host(),
         }
 
     def __setstate__(self, saved: dict[str, Any]) -> None:
@@ -394,19 +304,15 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
         DroneVecEnv.__init__(self, **saved["init"])
         self._ranges = {k: jnp.asarray(v) for k, v in saved["ranges"].items()}
         self._np_random, self._np_random_seed = saved["np_random"]
-        if saved["state"] is not None:
-            self.sim.default_data = self.sim.place(from_host(saved["default"]))
-            self._set_state(self.sim.place(from_host(saved["state"])))
-        if saved["closed"]:
-            self.close()
+        self._driver.from_host(saved)
 
     # Functional access -------------------------------------------------------------------------
 
     @property
     def state(self) -> core.EnvState:
-        """The current env state pytree (for functional use)."""
-        if self._state is None:
-            raise RuntimeError("call reset() first")
-        if self._state_is_stale:
-            self._state, self._state_is_stale = core.unpack_parts(self._spec, self._parts), False
-        return self._state
+        """The current env state pytree (for functional use); assign one of this env's to continue from it."""
+        return self._driver.state
+
+    @state.setter
+    def state(self, value: core.EnvState) -> None:
+        self._driver.state = value

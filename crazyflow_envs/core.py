@@ -3,6 +3,11 @@
 `DroneVecEnv` (base.py) wraps these for Gymnasium; the JAX-native trainer calls them directly
 inside its own jitted loop. All functions take a hashable `EnvConfig` as their first argument,
 which `jax.jit` treats as static.
+
+The first part is the core every env shares, the single-drone tasks and the swarm
+(`crazyflow_envs/swarm/core.py`): `DroneConfig`, the sim restart of reset worlds, the action
+sanitising, the physics step, the reward weighting and the compiled (packed) step and reset. The
+rest is the single-drone env on top of it.
 """
 
 from __future__ import annotations
@@ -17,10 +22,9 @@ import jax.numpy as jnp
 import numpy as np
 from gymnasium import spaces
 
-from crazyflow_envs import transfer
 from crazyflow_envs.actions import ACTION_SIZE, ActionScale, action_to_command
 from crazyflow_envs.tasks.task import Ranges, Task, TaskState, base_obs_space, is_finite
-from sim import Control, Dynamics, packed_step
+from sim import Control, Dynamics, packed_step, packing
 from sim.packed_step import PackedSpec
 from sim.state import SimData, stage_command
 from sim.structs import changed_leaves, pytree_dataclass
@@ -29,19 +33,123 @@ NEXT_STEP, SAME_STEP = "NextStep", "SameStep"  # anything else: autoreset disabl
 
 
 @dataclasses.dataclass(frozen=True)
-class EnvConfig:
-    """Static settings of an env; hashable, so a second env of the same config reuses compiled code."""
+class DroneConfig:
+    """Static settings every env shares, single drone and swarm (hashable: envs of one configuration share code)."""
 
-    task: Task
     control: Control
     dynamics: Dynamics
-    n_substeps: int
+    n_substeps: int  # sim steps per env step
     max_episode_steps: int
-    autoreset_mode: str
     action_scale: ActionScale
-    weights: tuple[tuple[str, float], ...]
+    weights: tuple[tuple[str, float], ...]  # reward-term weights
     sim_step: Callable[[SimData, int], SimData]
     sim_reset: Callable[[SimData, SimData, jax.Array], SimData]
+
+
+def select(mask: jax.Array, new: Any, old: Any) -> Any:  # noqa: ANN401
+    """Select `new` where `mask` (broadcast over trailing axes), over pytrees of arrays."""
+    return jax.tree.map(lambda n, o: jnp.where(mask.reshape(mask.shape + (1,) * (n.ndim - mask.ndim)), n, o), new, old)
+
+
+def restart_sim(cfg: DroneConfig, sim: SimData, default_sim: SimData, mask: jax.Array) -> tuple[SimData, jax.Array]:
+    """The masked (W,) worlds back to their defaults, and a fresh key to draw their new episodes."""
+    sim = cfg.sim_reset(sim, default_sim, mask)
+    key, sub = jax.random.split(sim.core.rng_key)
+    return sim.replace(core=sim.core.replace(rng_key=key)), sub
+
+
+def sanitize_action(action: jax.Array, live: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
+    """Clip to [-1, 1]; a drone's action with a non-finite entry, or of a drone not `live`, becomes 0 (hover).
+
+    Returns (action, bool per drone: the (live) drone's action had a non-finite entry).
+    """
+    bad = jnp.any(~jnp.isfinite(action), axis=-1)
+    if live is not None:
+        bad = bad & live
+    hover = bad if live is None else bad | ~live
+    return jnp.clip(jnp.where(hover[..., None], 0.0, action), -1.0, 1.0), bad
+
+
+def advance(cfg: DroneConfig, sim: SimData, action: jax.Array) -> SimData:
+    """Apply `action` (W, D, 4) and advance the sim by one env step (`n_substeps` sim steps)."""
+    cmd = action_to_command(action, sim, cfg.control, cfg.dynamics, cfg.action_scale)
+    return cfg.sim_step(stage_command(sim, cmd, cfg.control), cfg.n_substeps)
+
+
+def weighted_reward(cfg: DroneConfig, terms: dict[str, jax.Array]) -> jax.Array:
+    """The reward: the terms weighted by `cfg.weights` (a term without a weight counts 0)."""
+    weights = dict(cfg.weights)
+    return sum(weights.get(k, 0.0) * v for k, v in terms.items())
+
+
+StepFn = Callable[[Any, Any, SimData, jax.Array], tuple[Any, tuple]]  # (cfg, state, default_sim, action)
+
+
+@functools.cache
+def compiled_step(step_fn: StepFn, cfg: DroneConfig) -> Callable:
+    """Jitted `(state, default_sim, action) -> (state, outputs)` of `step_fn` for `cfg` (cached)."""
+    return jax.jit(functools.partial(step_fn, cfg))
+
+
+@functools.cache
+def compiled_reset(reset_fn: Callable, observe_fn: Callable, cfg: DroneConfig) -> Callable:
+    """Jitted `(state, default_sim, mask) -> (state, obs)`: `reset_fn` in the masked worlds, then `observe_fn`."""
+
+    def reset(state: Any, default_sim: SimData, mask: jax.Array) -> tuple[Any, Any]:  # noqa: ANN401
+        state = reset_fn(cfg, state, default_sim, mask)
+        return state, observe_fn(cfg, state)
+
+    return jax.jit(reset)
+
+
+def state_spec(step_fn: StepFn, cfg: DroneConfig, state: Any, default_sim: SimData, action: Any) -> PackedSpec:  # noqa: ANN401
+    """Which leaves of `state` a step changes: those travel packed between packed steps (traced once)."""
+    changed = changed_leaves(lambda s, _: step_fn(cfg, s, default_sim, jnp.asarray(action))[0], state, 1)
+    return packed_step.spec_of(state, changed, [False] * len(changed), state.steps.shape[0])
+
+
+def constant_spec(tree: Any, n_worlds: int) -> PackedSpec:  # noqa: ANN401
+    """A spec that packs every leaf of `tree` with the world axis (for inputs such as the default sim)."""
+    every = [True] * len(jax.tree.leaves(tree))
+    return packed_step.spec_of(tree, every, every, n_worlds)
+
+
+@functools.cache
+def compiled_packed_step(step_fn: StepFn, cfg: DroneConfig) -> Callable:
+    """`step_fn` for `cfg` on packed state (`sim.packed_step.PackedCarry`), with packed outputs.
+
+    Returns `(parts, default_parts, action, *, spec, default_spec) -> ((buffers, loose), out_buffers,
+    layout)`: the state and the default sim as a carry's parts, the new state's buffers and loose
+    leaves, and the outputs packed into one buffer per dtype; `sim.packing.unpack(layout,
+    jax.device_get(out_buffers))` gives them as NumPy. At 1024 envs on the 2-core CPU the call
+    otherwise took 81 arrays in and 48 out, about 1.7 us each, and the per-leaf selects of the
+    autoreset ran as separate kernels; packed, they fuse into the packing (BENCHMARKS.md, "Env step").
+    """
+    layouts: dict[tuple, packing.Layout] = {}  # filled while tracing, per action shape
+
+    def packed(state: Any, default_parts: tuple, action: Any, default_spec: PackedSpec) -> tuple[Any, tuple]:  # noqa: ANN401
+        new, out = step_fn(cfg, state, default_spec.unpacked(default_parts), jnp.asarray(action))
+        layout = layouts[action.shape] = packing.layout_of(out, action.shape[0])
+        return new, packing.pack(layout, out)
+
+    run = packed_step.packed_jit(packed, ("default_spec",))
+
+    def call(parts: tuple, default_parts: tuple, action: Any, spec: PackedSpec, default_spec: PackedSpec) -> tuple:  # noqa: ANN401
+        new_parts, out = run(parts, default_parts, action, spec=spec, default_spec=default_spec)
+        return new_parts, out, layouts[action.shape]
+
+    return call
+
+
+# The single-drone env ------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig(DroneConfig):
+    """Static settings of a single-drone env (one drone per world, a `Task`)."""
+
+    task: Task
+    autoreset_mode: str
     # Resample only the few reset worlds (`_sample_episodes`); off for envs split over several
     # devices, where counting the reset worlds would be an all-reduce in every step (`sim.stages.SHARDED`).
     compact_reset: bool = True
@@ -81,11 +189,6 @@ def obs_slices(space: spaces.Dict) -> dict[str, slice]:
     return out
 
 
-def _select(mask: jax.Array, new: Any, old: Any) -> Any:  # noqa: ANN401
-    """Per-world select over pytrees whose leaves all have the world axis first."""
-    return jax.tree.map(lambda n, o: jnp.where(mask.reshape(mask.shape + (1,) * (n.ndim - 1)), n, o), new, old)
-
-
 #: Batches from this many worlds up sample new episodes for a few worlds only when few reset
 #: (`_sample_episodes`); below it sampling every world is as cheap.
 COMPACT_RESET_MIN_WORLDS = 256
@@ -105,7 +208,7 @@ def _sample_episodes(
 
     def every_world(_: None) -> tuple[Any, TaskState]:
         new_sim, new_task = cfg.task.reset(key, sim, task, ranges)
-        return _select(mask, new_sim.states, sim.states), _select(mask, new_task, task)
+        return select(mask, new_sim.states, sim.states), select(mask, new_task, task)
 
     if n < COMPACT_RESET_MIN_WORLDS or not cfg.compact_reset:
         return every_world(None)
@@ -127,9 +230,7 @@ def _sample_episodes(
 
 def reset_worlds(cfg: EnvConfig, state: EnvState, default_sim: SimData, mask: jax.Array) -> EnvState:
     """Start a new episode in the masked worlds; every other world is left exactly as it was."""
-    sim = cfg.sim_reset(state.sim, default_sim, mask)
-    key, sub = jax.random.split(sim.core.rng_key)
-    sim = sim.replace(core=sim.core.replace(rng_key=key))
+    sim, sub = restart_sim(cfg, state.sim, default_sim, mask)
     states, task = _sample_episodes(cfg, sub, sim, state.task, state.ranges, mask)
     return state.replace(
         sim=sim.replace(states=states),
@@ -140,16 +241,9 @@ def reset_worlds(cfg: EnvConfig, state: EnvState, default_sim: SimData, mask: ja
     )
 
 
-def sanitize_action(action: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """Clip to [-1, 1]; non-finite entries become 0 (hover). Returns (action, (W,) non-finite flag)."""
-    bad = ~jnp.isfinite(action)
-    return jnp.clip(jnp.where(bad, 0.0, action), -1.0, 1.0), jnp.any(bad, axis=-1)
-
-
 def physics_step(cfg: EnvConfig, state: EnvState, action: jax.Array) -> EnvState:
     """Apply `action` (W, 4) and advance the sim by one env step (n_substeps sim steps)."""
-    cmd = action_to_command(action[:, None, :], state.sim, cfg.control, cfg.dynamics, cfg.action_scale)
-    sim = cfg.sim_step(stage_command(state.sim, cmd, cfg.control), cfg.n_substeps)
+    sim = advance(cfg, state.sim, action[:, None, :])
     return state.replace(sim=sim, steps=state.steps + 1, prev_action=action)
 
 
@@ -165,8 +259,7 @@ def evaluate(cfg: EnvConfig, prev: EnvState, state: EnvState, action: jax.Array)
     terms = cfg.task.reward_terms(prev.sim, state.sim, task, action, prev.prev_action, crash)
     # A diverged world's terms are NaN; it gets the crash penalty only.
     terms = {k: jnp.where(diverged, v if k == "crash" else 0.0, v) for k, v in terms.items()}
-    weights = dict(cfg.weights)
-    reward = sum(weights.get(k, 0.0) * v for k, v in terms.items())
+    reward = weighted_reward(cfg, terms)
     success = cfg.task.success(state.sim, task, state.steps, terminated | truncated)
     info = {"is_success": success, "reward_terms": terms, "crashed": crash, "diverged": diverged}
     return state, {"terminated": terminated, "truncated": truncated, "reward": reward, "info": info}
@@ -223,81 +316,6 @@ def masked_step(cfg: EnvConfig, state: EnvState, default_sim: SimData, action: j
     """`step`, with `info_mask` appended to its outputs (what the Gymnasium edge needs)."""
     new, out = step(cfg, state, default_sim, action)
     return new, (*out, info_mask(cfg, state, out))
-
-
-@functools.cache
-def compiled_step(cfg: EnvConfig) -> Callable:
-    """Jitted `masked_step` for `cfg` (cached, so envs of one configuration share it)."""
-    return jax.jit(functools.partial(masked_step, cfg))
-
-
-def state_spec(cfg: EnvConfig, state: EnvState, default_sim: SimData, action: Any) -> PackedSpec:  # noqa: ANN401
-    """Which leaves of `state` a `step` changes: those travel packed between packed steps (traced once)."""
-    changed = changed_leaves(lambda s, _: step(cfg, s, default_sim, jnp.asarray(action))[0], state, 1)
-    return packed_step.spec_of(state, changed, [False] * len(changed), state.steps.shape[0])
-
-
-def constant_spec(tree: Any, n_worlds: int) -> PackedSpec:  # noqa: ANN401
-    """A spec that packs every leaf of `tree` with the world axis (for inputs such as the default sim)."""
-    every = [True] * len(jax.tree.leaves(tree))
-    return packed_step.spec_of(tree, every, every, n_worlds)
-
-
-@functools.cache
-def compiled_packed_step(cfg: EnvConfig) -> Callable:
-    """`masked_step` for `cfg` on packed state, with packed outputs: few arrays per call in and out.
-
-    Returns `(state_parts, default_parts, action, *, spec, default_spec) -> (state_parts, buffers,
-    layout)`, where `*_parts` are `(buffers, loose, fixed)` of a `PackedSpec` (see
-    `sim.packed_step`) and `unpack(layout, jax.device_get(buffers))` gives the step's outputs as
-    NumPy. At 1024 envs on the 2-core CPU the call otherwise took 81 arrays in and 48 out, about
-    1.7 us each, and the per-leaf selects of the autoreset ran as separate kernels; packed, they
-    fuse into the packing (BENCHMARKS.md, "Env step").
-    """
-    layouts: dict[tuple, transfer.Layout] = {}  # filled while tracing
-
-    @functools.partial(jax.jit, static_argnames=("spec", "default_spec"))
-    def run(
-        parts: tuple, default_parts: tuple, action: jax.Array, spec: PackedSpec, default_spec: PackedSpec
-    ) -> tuple[tuple, tuple[jax.Array, ...]]:
-        state = _assemble(spec, parts)
-        new, out = masked_step(cfg, state, _assemble(default_spec, default_parts), jnp.asarray(action))
-        layout = layouts[(spec, action.shape)] = transfer.layout_of(out, action.shape[0])
-        return spec.split(new), transfer.pack(layout, out)
-
-    def call(parts: tuple, default_parts: tuple, action: Any, spec: PackedSpec, default_spec: PackedSpec) -> tuple:  # noqa: ANN401
-        (buffers, loose), out = run(parts, default_parts, action, spec=spec, default_spec=default_spec)
-        return (buffers, loose, parts[2]), out, layouts[(spec, action.shape)]
-
-    return call
-
-
-def _assemble(spec: PackedSpec, parts: tuple) -> Any:  # noqa: ANN401
-    buffers, loose, fixed = parts
-    return spec.assemble(fixed, jax.tree.leaves(transfer.unpack(spec.layout, buffers)), loose)
-
-
-def pack_parts(spec: PackedSpec, tree: Any) -> tuple:  # noqa: ANN401
-    """(buffers, loose, fixed) of `tree` under `spec`: what `compiled_packed_step` takes."""
-    buffers, loose = packed_step.split(tree, spec)
-    return buffers, loose, spec.fixed(tree)
-
-
-def unpack_parts(spec: PackedSpec, parts: tuple) -> Any:  # noqa: ANN401
-    """The tree back from `pack_parts` (or a packed step's) parts."""
-    buffers, loose, fixed = parts
-    return spec.assemble(fixed, packed_step.unpack_leaves(buffers, spec), loose)
-
-
-@functools.cache
-def compiled_reset(cfg: EnvConfig) -> Callable:
-    """Jitted `(state, default_sim, mask) -> (state, obs)` for `cfg`."""
-
-    def reset(state: EnvState, default_sim: SimData, mask: jax.Array) -> tuple[EnvState, dict]:
-        state = reset_worlds(cfg, state, default_sim, mask)
-        return state, observe(cfg, state)
-
-    return jax.jit(reset)
 
 
 def init_state(cfg: EnvConfig, sim: SimData, ranges: Ranges) -> EnvState:

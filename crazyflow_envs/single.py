@@ -49,7 +49,7 @@ class SingleDroneEnv(gymnasium.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict]:
         """Start an episode; `options` may set the task's reset ranges."""
         super().reset(seed=check_seed(seed))  # ValueError before anything changes
-        if seed is None and self.vec._state is None:
+        if seed is None and not self.vec._driver.started:
             seed = int(self.np_random.integers(2**31))
         obs, info = self.vec.reset(seed=seed, options=options)
         return _first(obs), _first(info)

@@ -7,13 +7,16 @@ one world with attitude control returns 22 arrays (BENCHMARKS.md, "Latency"). Up
 dtype (`sim.packing`) between calls, hands the buffers from one step to the next, and cuts them
 back into `SimData` only when `sim.data` is read. A command set through `Sim.*_control` rides
 along as an argument of the next step instead of being moved to the device on its own.
+
+`PackedCarry` is that carry, written once: `Sim` keeps its data in one, and the envs
+(`crazyflow_envs/driver.py`) their whole state, with a step compiled by `packed_jit`.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import jax
@@ -67,9 +70,10 @@ class PackedSpec:
         ]
         return pack(self.layout, picked), loose
 
-    def join(self, base: Any, packed: list[jax.Array], loose: list[jax.Array]) -> Any:  # noqa: ANN401
-        """`base` with its packed and loose leaves replaced by `packed` and `loose`."""
-        return self.assemble(self.fixed(base), packed, loose)
+    def unpacked(self, parts: tuple) -> Any:  # noqa: ANN401
+        """The tree from `(buffers, loose, fixed)` parts; call inside `jax.jit`."""
+        buffers, loose, fixed = parts
+        return self.assemble(fixed, jax.tree.leaves(unpack(self.layout, buffers)), loose)
 
     def fixed(self, tree: Any) -> list[jax.Array]:  # noqa: ANN401
         """The leaves of `tree` that a step leaves as they are (neither packed nor loose)."""
@@ -129,33 +133,38 @@ def spec_of(tree: Any, changed: Sequence[bool], written: Sequence[bool], n_world
     return _DISTINCT.setdefault(fields, PackedSpec(*fields))
 
 
-@functools.cache
-def compile_packed_step(advance: StepFn, control: Control) -> Any:  # noqa: ANN401
-    """Jitted `(buffers, loose, base, cmd, *, spec, n_steps) -> (buffers, loose)`.
+def packed_jit(fn: Callable[..., tuple[Any, Any]], static_argnames: tuple[str, ...] = ()) -> Callable:
+    """`jax.jit` of `fn(tree, *args, **static) -> (tree, out)` with the tree in packed form.
 
-    `base` is the `SimData` whose packed and loose leaves are stale and replaced by `buffers` and
-    `loose`; `cmd` (an array of the staged command's shape, or None) is staged before stepping.
+    The result takes `(parts, *args, spec=..., **static)`, where `parts` are a `PackedCarry`'s
+    `(buffers, loose, fixed)` under `spec` (static), and returns `((buffers, loose), out)`.
     """
 
-    @functools.partial(jax.jit, static_argnames=("spec", "n_steps"))
-    def packed_step(
-        buffers: Buffers,
-        loose: list[jax.Array],
-        base: SimData,
-        cmd: jax.Array | np.ndarray | None,
-        spec: PackedSpec,
-        n_steps: int,
-    ) -> tuple[Buffers, list[jax.Array]]:
-        data = spec.join(base, jax.tree.leaves(unpack(spec.layout, buffers)), loose)
+    @functools.partial(jax.jit, static_argnames=("spec", *static_argnames))
+    def run(parts: tuple, *args: Any, spec: PackedSpec, **static: Any) -> tuple[tuple[Buffers, list], Any]:  # noqa: ANN401
+        new, out = fn(spec.unpacked(parts), *args, **static)
+        return spec.split(new), out
+
+    return run
+
+
+@functools.cache
+def compile_packed_step(advance: StepFn, control: Control) -> Callable:
+    """`packed_jit` of `advance`: `(parts, cmd, *, spec, n_steps) -> ((buffers, loose), None)`.
+
+    `cmd` (an array of the staged command's shape, or None) is staged before stepping.
+    """
+
+    def step(data: SimData, cmd: jax.Array | np.ndarray | None, n_steps: int) -> tuple[SimData, None]:
         if cmd is not None:
             data = stage_command(data, cmd.astype(data.states.pos.dtype), control)
-        return spec.split(advance(data, n_steps))
+        return advance(data, n_steps), None
 
-    return packed_step
+    return packed_jit(step, ("n_steps",))
 
 
 @functools.partial(jax.jit, static_argnames="spec")
-def split(data: SimData, spec: PackedSpec) -> tuple[Buffers, list[jax.Array]]:
+def split(data: Any, spec: PackedSpec) -> tuple[Buffers, list[jax.Array]]:  # noqa: ANN401
     """`spec.split` as a compiled call: enter the packed form."""
     return spec.split(data)
 
@@ -166,6 +175,47 @@ def unpack_leaves(buffers: Buffers, spec: PackedSpec) -> list[jax.Array]:
     return jax.tree.leaves(unpack(spec.layout, buffers))
 
 
-def join(spec: PackedSpec, base: SimData, buffers: Buffers, loose: list[jax.Array]) -> SimData:
-    """Leave the packed form: `base` with the leaves the buffers and `loose` hold."""
-    return spec.join(base, unpack_leaves(buffers, spec), loose)
+class PackedCarry:
+    """A pytree that compiled steps hand to each other packed, cut back into the tree only when read.
+
+    The one packed-carry mechanism: `Sim` carries its `SimData` in one, the envs their state.
+    `parts(spec)` gives what a `packed_jit` function takes (packing the tree the first time),
+    `update(spec, buffers, loose)` keeps what it returned, and reading `tree` unpacks (one
+    compiled call) only if a step ran since. Assigning `tree` drops the packed form.
+    """
+
+    def __init__(self, tree: Any = None) -> None:  # noqa: ANN401
+        self.tree = tree
+
+    @property
+    def tree(self) -> Any:  # noqa: ANN401
+        """The carried pytree (None before one is assigned)."""
+        if self._stale:
+            spec, buffers, loose, fixed = self._packed
+            self._tree = spec.assemble(fixed, unpack_leaves(buffers, spec), loose)
+            self._stale = False  # the buffers stay valid: the next step starts from them
+        return self._tree
+
+    @tree.setter
+    def tree(self, value: Any) -> None:  # noqa: ANN401
+        self._tree = value
+        self._packed: tuple | None = None  # (spec, buffers, loose, fixed) once packed
+        self._stale = False  # whether the buffers are newer than `_tree`
+
+    @property
+    def is_packed(self) -> bool:
+        """Whether the tree currently lives in buffers (a step ran on it, or `parts` packed it)."""
+        return self._packed is not None
+
+    def parts(self, spec: PackedSpec) -> tuple[Buffers, list[jax.Array], list[jax.Array]]:
+        """`(buffers, loose, fixed)` of the tree under `spec`, packing it if it is not packed so."""
+        if self._packed is not None and self._packed[0] is not spec:
+            self.tree = self.tree  # unpack under the old spec
+        if self._packed is None:
+            buffers, loose = split(self._tree, spec)
+            self._packed = (spec, buffers, loose, spec.fixed(self._tree))
+        return self._packed[1:]
+
+    def update(self, spec: PackedSpec, buffers: Buffers, loose: list[jax.Array]) -> None:
+        """Keep a packed step's result; `spec` must be the one `parts` was called with."""
+        self._packed, self._stale = (spec, buffers, loose, self._packed[3]), True

@@ -4,7 +4,7 @@ A compiled JAX call pays about 2 us per array it returns and a device-to-host co
 array on the CPU backend, whatever the array's size. `pack` concatenates every (n, ...) leaf of one
 dtype into a single (n, k) buffer inside a jitted function; `unpack` cuts such buffers back into
 the original tree: inside `jax.jit` (slices XLA fuses into their consumers) or on the host (NumPy
-views, no copies). The env step's outputs (`crazyflow_envs/transfer.py`) and the small-batch
+views, no copies). The env step's outputs (`crazyflow_envs/driver.py`) and the small-batch
 `Sim.step` (`sim/packed_step.py`) both travel this way.
 """
 

@@ -257,15 +257,10 @@ class Sim:
         step: reading `data` unpacks both, which costs one compiled call after a step.
         """
         self._take_deferred()
-        if self._packed is not None and self._stale:
-            spec, buffers, loose = self._packed
-            self._data = packed_step.join(spec, self._data, buffers, loose)
-            self._stale = False  # the buffers stay valid: the next step starts from them
         if self._pending_cmd is not None:
             cmd, self._pending_cmd = self._pending_cmd, None
-            self._data = self._with_command(self._data, cmd)
-            self._packed = None  # the buffers do not hold this command
-        return self._data
+            self._carry.tree = self._with_command(self._carry.tree, cmd)  # drops the packed form
+        return self._carry.tree
 
     @data.setter
     def data(self, value: SimData) -> None:
@@ -274,10 +269,8 @@ class Sim:
 
     def _set_data(self, value: SimData) -> None:
         """Replace the data without checking it (it comes from this sim's own compiled functions)."""
-        self._data = value
-        self._packed: tuple | None = None  # (PackedSpec, buffers, loose leaves) after a packed step
-        self._stale = False  # whether `_packed` is newer than `_data`
-        self._pending_cmd: np.ndarray | jax.Array | None = None  # a command not yet staged in `_data`
+        self._carry = packed_step.PackedCarry(value)  # packed between `step`s of a small sim
+        self._pending_cmd: np.ndarray | jax.Array | None = None  # a command not yet staged in the data
         self._specs: dict[int, packed_step.PackedSpec] = {}  # per n_steps, for this data's structure
         self._deferred: Callable[[], SimData] | None = None  # produces the data on the next read
 
@@ -285,7 +278,7 @@ class Sim:
         """Let `source()` produce `data` when it is next needed, unchecked.
 
         For an env that steps this sim's data inside its own compiled step and keeps it packed
-        (crazyflow_envs/base.py): the sim's view is unpacked only if someone reads it. `source`
+        (crazyflow_envs/driver.py): the sim's view is unpacked only if someone reads it. `source`
         must return data of this sim's structure (as its own compiled functions do).
         """
         self._deferred = source
@@ -307,16 +300,12 @@ class Sim:
         n_steps = int(n_steps)
         spec = self._specs.get(n_steps)
         if spec is None:
-            spec = self._specs[n_steps] = packed_step.packed_spec(self._step.advance, self.control, self._data, n_steps)
-        if self._packed is not None and self._packed[0] is not spec:
-            self._data, self._packed = self.data, None  # unpack under the old spec
-        if self._packed is None:
-            buffers, loose = packed_step.split(self._data, spec)
-        else:
-            buffers, loose = self._packed[1], self._packed[2]
+            data = self._carry.tree
+            spec = self._specs[n_steps] = packed_step.packed_spec(self._step.advance, self.control, data, n_steps)
+        parts = self._carry.parts(spec)
         cmd, self._pending_cmd = self._pending_cmd, None
-        buffers, loose = self._packed_step(buffers, loose, self._data, cmd, spec=spec, n_steps=n_steps)
-        self._packed, self._stale = (spec, buffers, loose), True
+        (buffers, loose), _ = self._packed_step(parts, cmd, spec=spec, n_steps=n_steps)
+        self._carry.update(spec, buffers, loose)
 
     def reset(self, mask: jax.Array | np.ndarray | None = None) -> None:
         """Return the worlds selected by the (n_worlds,) bool `mask` (all when None) to their defaults."""
@@ -382,7 +371,7 @@ class Sim:
         if shape != expected:
             raise ValueError(f"cmd for {mode.value}_control must have shape {expected}, got {shape}")
         self._take_deferred()
-        dtype = self._data.states.pos.dtype
+        dtype = self._carry.tree.states.pos.dtype
         if not isinstance(cmd, jax.Array):
             arr = np.asarray(cmd)
             if not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):

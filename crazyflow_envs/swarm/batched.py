@@ -10,14 +10,13 @@ import jax.numpy as jnp
 import numpy as np
 from gymnasium import spaces
 
-from crazyflow_envs import seeding, transfer
+from crazyflow_envs import seeding
 from crazyflow_envs.actions import ACTION_SIZE, ActionScale
-from crazyflow_envs.seeding import from_host, to_host
+from crazyflow_envs.driver import Driver, check_actions, env_sim, override_weights
 from crazyflow_envs.swarm import core
 from crazyflow_envs.swarm.formation import shape_id
 from crazyflow_envs.swarm.observe import obs_space
-from sim import Control, Dynamics, Sim
-from sim.models import dynamics_model, in_hover
+from sim import Control, Dynamics
 from sim.params import drone_geometry, drone_table
 
 #: Keys `reset(options=...)` understands.
@@ -116,22 +115,11 @@ class BatchedSwarmEnv:
         radius = float(geom["collision_sphere_radius"])
         if _positive(near_miss_dist, "near_miss_dist") <= 2 * radius:
             raise ValueError(f"near_miss_dist must exceed the contact distance {2 * radius} m, got {near_miss_dist}")
-        attitude_freq = sim_freq if dynamics_model(dynamics).rotor_level else self.freq
-        self.sim = Sim(
-            n_worlds=self.num_worlds, n_drones=self.n_drones, drone=drone, dynamics=dynamics, control=control,
-            integrator=integrator, freq=sim_freq, state_freq=min(self.freq, 100) if control == "state" else 100,
-            attitude_freq=attitude_freq, device=device, devices=1 if devices is None else devices,
-            step_kernel=step_kernel,
+        self.sim = env_sim(
+            self.num_worlds, self.n_drones, freq=self.freq, sim_freq=sim_freq, drone=drone, dynamics=dynamics,
+            control=control, integrator=integrator, device=device, devices=devices, step_kernel=step_kernel,
         )  # fmt: skip
-        # One device unless asked: an env step's many small outputs cost a buffer per shard, and at 1024 envs
-        # on two CPU cores the split was 18 % slower at one substep (BENCHMARKS.md, "Both cores").
-        # Episodes start in the air: the rotors already turn at hover (rotor speeds, or the lagged thrust).
-        self.sim.default_data = in_hover(self.sim.default_data, self.sim.dynamics)
-        weights = dict(core.DEFAULT_WEIGHTS)
-        for k, v in (reward_weights or {}).items():
-            if k not in weights:
-                raise ValueError(f"reward_weights: unknown term {k!r}; expected one of {sorted(weights)}")
-            weights[k] = float(v)
+        weights = override_weights(core.DEFAULT_WEIGHTS, reward_weights)
         self.cfg = core.SwarmConfig(
             n_drones=self.n_drones, n_neighbors=n_neighbors, control=self.sim.control, dynamics=self.sim.dynamics,
             n_substeps=sim_freq // self.freq, max_episode_steps=max_steps, action_scale=action_scale or ActionScale(),
@@ -150,12 +138,9 @@ class BatchedSwarmEnv:
         self._shape_option, self._spacing = shape_id(formation), spacing_range(spacing)
         self.single_observation_space = obs_space(self.cfg)
         self.single_action_space = spaces.Box(-1.0, 1.0, (ACTION_SIZE,), np.float32)
-        self._step_fn = core.compiled_packed_step(self.cfg)
-        self._reset_fn = core.compiled_reset(self.cfg)
-        self._state: core.SwarmState | None = None
+        self._driver = Driver(self.sim, self.cfg, core.step, core.reset_worlds, core.observe_state)
         self._seed = seeding.check_seed(seed)
         self.render_mode = "rgb_array"  # render() always returns an image
-        self._closed = False
 
     @property
     def max_episode_steps(self) -> int:
@@ -167,7 +152,7 @@ class BatchedSwarmEnv:
 
         Unknown option keys are ignored with a warning (PettingZoo's API test passes a dummy key).
         """
-        self._check_open()
+        self._driver.check_open()
         # Everything is checked before anything changes: a refused reset leaves the env as it was.
         seed = seeding.check_seed(seed)
         options = dict(options or {})
@@ -177,18 +162,18 @@ class BatchedSwarmEnv:
         if unknown:
             warnings.warn(f"reset options {unknown} are ignored; known options: {list(RESET_OPTIONS)}", stacklevel=2)
         self._shape_option, self._spacing = shape, spacing
-        if seed is None and self._state is None:
+        if seed is None and not self._driver.started:
             seed = self._seed if self._seed is not None else int(np.random.SeedSequence().generate_state(1)[0] >> 1)
         if seed is not None:
             self.sim.seed(seed)
-            self._state = core.init_state(self.cfg, self.sim.data, self._shape_option, self._spacing)
-        dtype = self._state.spacing_range.dtype
-        self._state = self._state.replace(
-            shape_option=jnp.asarray(self._shape_option, jnp.int32), spacing_range=jnp.asarray(self._spacing, dtype)
+            self._driver.state = core.init_state(self.cfg, self.sim.data, self._shape_option, self._spacing)
+        state = self.state
+        state = state.replace(
+            shape_option=jnp.asarray(self._shape_option, jnp.int32),
+            spacing_range=jnp.asarray(self._spacing, state.spacing_range.dtype),
         )
-        self._state, obs = self._reset_fn(self._state, self.sim.default_data, jnp.ones(self.num_worlds, bool))
-        self.sim.data_from(lambda: self._state.sim)  # our own compiled output: no shape check, read lazily
-        return np.asarray(obs), {"alive": np.asarray(self._state.alive)}
+        obs = self._driver.reset(state, jnp.ones(self.num_worlds, bool))
+        return np.asarray(obs), {"alive": np.asarray(self.state.alive)}
 
     def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:  # noqa: ANN401
         """Step with `actions` (num_worlds, n_drones, 4) in [-1, 1].
@@ -196,66 +181,42 @@ class BatchedSwarmEnv:
         Out-of-range values are clipped; non-finite entries make that drone's action 0 (hover) and
         are flagged in `info["action_nonfinite"]`; actions of dead drones are ignored.
         """
-        self._check_open()
-        if self._state is None:
+        self._driver.check_open()
+        if not self._driver.started:
             raise RuntimeError("call reset() before step()")
-        self._state, buffers, layout = self._step_fn(self._state, self.sim.default_data, self.check_actions(actions))
-        self.sim.data_from(lambda: self._state.sim)
-        return transfer.unpack(layout, jax.device_get(buffers))  # one host copy per dtype
+        return self._driver.step_numpy(self.check_actions(actions))  # one host copy per dtype
 
     def check_actions(self, actions: Any) -> jax.Array:  # noqa: ANN401
         """`actions` as a (num_worlds, n_drones, 4) JAX array; ValueError on a wrong shape or dtype."""
-        expected = (self.num_worlds, self.n_drones, ACTION_SIZE)
-        arr = actions if isinstance(actions, jax.Array) else np.asarray(actions)
-        if not (jnp.issubdtype(arr.dtype, jnp.floating) or jnp.issubdtype(arr.dtype, jnp.integer)):
-            raise ValueError(f"actions must be a numeric array of shape {expected}, got dtype {arr.dtype}")
-        if tuple(arr.shape) != expected:
-            raise ValueError(f"actions must have shape {expected}, got {tuple(arr.shape)}")
-        if isinstance(arr, jax.Array):
-            return self.sim.place(arr.astype(self._state.prev_action.dtype))
-        return self.sim.place(np.asarray(arr, self._state.prev_action.dtype))  # NumPy cast, one transfer
+        return check_actions(actions, (self.num_worlds, self.n_drones, ACTION_SIZE), self.sim)
 
     @property
     def state(self) -> core.SwarmState:
-        """The current state pytree (for functional use)."""
-        if self._state is None:
-            raise RuntimeError("call reset() first")
-        return self._state
+        """The current state pytree (for functional use); assign one of this env's to continue from it."""
+        return self._driver.state
+
+    @state.setter
+    def state(self, value: core.SwarmState) -> None:
+        self._driver.state = value
 
     def render(self, world: int = 0, width: int = 640, height: int = 480, mode: str = "rgb_array") -> np.ndarray | None:
         """(height, width, 3) uint8 RGB image of world `world` through the sim's MuJoCo renderer.
 
         `mode="human"` draws it in the sim's viewer window instead and returns None.
         """
-        self._check_open()
+        self._driver.check_open()
         return self.sim.render(mode=mode, width=width, height=height, world=world)
 
     def close(self) -> None:
         """Release the sim; the env cannot be used afterwards."""
-        if not self._closed:
-            self.sim.close()
-            self._closed, self._state = True, None
-
-    def _check_open(self) -> None:
-        if self._closed:
-            raise RuntimeError("this env was closed; create a new one")
+        self._driver.close()
 
     def __getstate__(self) -> dict[str, Any]:
         """Constructor arguments, state and options (jitted code and devices are rebuilt on unpickling)."""
-        running = not self._closed and self._state is not None
-        return {
-            "init": self._init_args, "options": (self._shape_option, self._spacing), "closed": self._closed,
-            "state": to_host(self._state) if running else None,
-            "default": to_host(self.sim.default_data) if running else None,
-        }  # fmt: skip
+        return {"init": self._init_args, "options": (self._shape_option, self._spacing), **self._driver.to_host()}
 
     def __setstate__(self, saved: dict[str, Any]) -> None:
         """Rebuild the env in this process and put the saved state on its device(s)."""
         BatchedSwarmEnv.__init__(self, **saved["init"])
         self._shape_option, self._spacing = saved["options"]
-        if saved["state"] is not None:
-            self.sim.default_data = self.sim.place(from_host(saved["default"]))
-            self._state = self.sim.place(from_host(saved["state"]))
-            self.sim.data = self._state.sim
-        if saved["closed"]:
-            self.close()
+        self._driver.from_host(saved)

@@ -13,21 +13,18 @@ neighbour range) with a fixed number of candidates per cell would replace `pair_
 from __future__ import annotations
 
 import dataclasses
-import functools
-from collections.abc import Callable
-from typing import Any
 
 import jax
 import jax.numpy as jnp
 
-from crazyflow_envs import transfer
-from crazyflow_envs.actions import ACTION_SIZE, ActionScale, action_to_command
+from crazyflow_envs.actions import ACTION_SIZE
+from crazyflow_envs.core import DroneConfig, advance, restart_sim, sanitize_action, select, weighted_reward
 from crazyflow_envs.swarm.formation import assign_slots, draw_slots
 from crazyflow_envs.swarm.observe import observe
-from sim import Control, Dynamics
+from crazyflow_envs.tasks.task import finite_drones
 from sim.collision import floor_contact, pair_distances, sphere_centers
 from sim.rotation import quat_to_matrix
-from sim.state import SimData, stage_command
+from sim.state import SimData
 from sim.structs import pytree_dataclass
 
 #: Reward-term weights; override any of them with `reward_weights`.
@@ -43,19 +40,11 @@ DEFAULT_WEIGHTS = {
 
 
 @dataclasses.dataclass(frozen=True)
-class SwarmConfig:
-    """Static settings of a swarm env; hashable, so envs of one configuration share compiled code."""
+class SwarmConfig(DroneConfig):
+    """Static settings of a swarm env: `DroneConfig`'s and the formation task's."""
 
     n_drones: int
     n_neighbors: int  # K nearest neighbours in each observation
-    control: Control
-    dynamics: Dynamics
-    n_substeps: int  # sim steps per env step
-    max_episode_steps: int
-    action_scale: ActionScale
-    weights: tuple[tuple[str, float], ...]
-    sim_step: Callable[[SimData, int], SimData]
-    sim_reset: Callable[[SimData, SimData, jax.Array], SimData]
     collision_radius: float  # collision-sphere radius [m]
     sphere_center: tuple[float, float, float]  # collision-sphere centre, body frame [m]
     floor_z: float  # floor height [m]
@@ -91,11 +80,6 @@ class SwarmState:
     done: jax.Array  # (W,) bool, the world's episode has ended (no autoreset)
     shape_option: jax.Array  # () int32 formation of the next episodes, -1 = random
     spacing_range: jax.Array  # (2,) spacing range of the next episodes [m]
-
-
-def _select(mask: jax.Array, new: Any, old: Any) -> Any:  # noqa: ANN401
-    """Select `new` where `mask` (broadcast over trailing axes), over pytrees of arrays."""
-    return jax.tree.map(lambda n, o: jnp.where(mask.reshape(mask.shape + (1,) * (n.ndim - mask.ndim)), n, o), new, old)
 
 
 def init_state(cfg: SwarmConfig, sim: SimData, shape_option: int, spacing_range: tuple[float, float]) -> SwarmState:
@@ -140,38 +124,26 @@ def _draw_episode(cfg: SwarmConfig, key: jax.Array, state: SwarmState, sim: SimD
 
 def reset_worlds(cfg: SwarmConfig, state: SwarmState, default_sim: SimData, mask: jax.Array) -> SwarmState:
     """Start a new episode in the masked (W,) worlds; every other world is left exactly as it was."""
-    sim = cfg.sim_reset(state.sim, default_sim, mask)
-    key, sub = jax.random.split(sim.core.rng_key)
-    sim = sim.replace(core=sim.core.replace(rng_key=key))
+    sim, sub = restart_sim(cfg, state.sim, default_sim, mask)
     # The greedy slot assignment is D sequential steps: skip it on steps where no world resets.
     new_sim, episode = jax.lax.cond(
         jnp.any(mask), lambda: _draw_episode(cfg, sub, state, sim),
         lambda: (sim, {"slots": state.slots, "shape": state.shape, "spacing": state.spacing}),
     )  # fmt: skip
-    slots = _select(mask, episode["slots"], state.slots)
-    states = _select(mask, new_sim.states, sim.states)
+    slots = select(mask, episode["slots"], state.slots)
+    states = select(mask, new_sim.states, sim.states)
     return state.replace(
         sim=sim.replace(states=states),
         slots=slots,
-        start_error=_select(mask, jnp.linalg.norm(slots - states.pos, axis=-1), state.start_error),
+        start_error=select(mask, jnp.linalg.norm(slots - states.pos, axis=-1), state.start_error),
         shape=jnp.where(mask, episode["shape"], state.shape),
         spacing=jnp.where(mask, episode["spacing"], state.spacing),
         alive=state.alive | mask[:, None],
         steps=jnp.where(mask, 0, state.steps),
-        prev_action=_select(mask, jnp.zeros_like(state.prev_action), state.prev_action),
+        prev_action=select(mask, jnp.zeros_like(state.prev_action), state.prev_action),
         hold=jnp.where(mask, 0, state.hold),
         done=state.done & ~mask,
     )
-
-
-def sanitize_action(action: jax.Array, alive: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """Clip to [-1, 1]; a drone with any non-finite entry, or a dead one, gets 0 (hover).
-
-    Returns (action, (W, D) bool: the live drone's action had a non-finite entry).
-    """
-    bad = jnp.any(~jnp.isfinite(action), axis=-1)
-    action = jnp.clip(jnp.where(bad[..., None] | ~alive[..., None], 0.0, action), -1.0, 1.0)
-    return action, bad & alive
 
 
 def contacts(cfg: SwarmConfig, sim: SimData, alive: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
@@ -185,12 +157,6 @@ def contacts(cfg: SwarmConfig, sim: SimData, alive: jax.Array) -> tuple[jax.Arra
     dist = jnp.where(pair, pair_distances(centers), jnp.inf)
     drone = jnp.any(dist < 2 * cfg.collision_radius, axis=-1) & alive
     return drone, floor_contact(centers, cfg.collision_radius, cfg.floor_z) & alive, dist
-
-
-def _finite(sim: SimData) -> jax.Array:
-    """(W, D) bool: every state entry of the drone is finite."""
-    s = sim.states
-    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x), -1) for x in (s.pos, s.quat, s.vel, s.ang_vel)]), 0)
 
 
 def reward_terms(
@@ -215,9 +181,9 @@ def reward_terms(
 def evaluate(cfg: SwarmConfig, prev: SwarmState, sim: SimData, action: jax.Array) -> tuple[SwarmState, dict]:
     """Termination, truncation, rewards and success of a stepped sim; returns the new state and outputs."""
     was_alive = prev.alive
-    finite = _finite(sim)
+    finite = finite_drones(sim)
     # Dead drones are frozen where they stopped; a drone that diverges now keeps its last finite state.
-    sim = sim.replace(states=_select(was_alive & finite, sim.states, prev.sim.states))
+    sim = sim.replace(states=select(was_alive & finite, sim.states, prev.sim.states))
     hit_drone, hit_floor, dist = contacts(cfg, sim, was_alive)
     pos, vel = sim.states.pos, sim.states.vel
     err = jnp.linalg.norm(prev.slots - pos, axis=-1)
@@ -231,8 +197,7 @@ def evaluate(cfg: SwarmConfig, prev: SwarmState, sim: SimData, action: jax.Array
     hold = jnp.where(jnp.all(alive & in_slot, axis=-1), prev.hold + 1, 0)
     terms = reward_terms(cfg, prev, sim, action, crash, dist)
     terms = {k: jnp.where(was_alive, jnp.where(jnp.isfinite(v), v, 0.0), 0.0) for k, v in terms.items()}
-    weights = dict(cfg.weights)
-    reward = sum(weights[k] * v for k, v in terms.items())
+    reward = weighted_reward(cfg, terms)
     ended = time_up | ~jnp.any(alive, axis=-1)
     state = prev.replace(sim=sim, alive=alive, steps=steps, prev_action=action, hold=hold, done=prev.done | ended)
     info = {
@@ -248,6 +213,11 @@ def evaluate(cfg: SwarmConfig, prev: SwarmState, sim: SimData, action: jax.Array
     return state, out
 
 
+def observe_state(cfg: SwarmConfig, state: SwarmState) -> jax.Array:
+    """(W, D, obs) observations of the live drones of `state` (what a reset returns)."""
+    return observe(cfg, state, state.alive, state.alive)
+
+
 def step(cfg: SwarmConfig, state: SwarmState, default_sim: SimData, action: jax.Array) -> tuple[SwarmState, tuple]:
     """One env step of every world: returns (state, (obs, reward, terminated, truncated, info)), all (W, D, ...).
 
@@ -257,32 +227,13 @@ def step(cfg: SwarmConfig, state: SwarmState, default_sim: SimData, action: jax.
     in the same step; their last observations are in `info["final_obs"]`.
     """
     action, nonfinite = sanitize_action(action.astype(state.prev_action.dtype), state.alive)
-    cmd = action_to_command(action, state.sim, cfg.control, cfg.dynamics, cfg.action_scale)
-    sim = cfg.sim_step(stage_command(state.sim, cmd, cfg.control), cfg.n_substeps)
-    stepped, out = evaluate(cfg, state, sim, action)
+    stepped, out = evaluate(cfg, state, advance(cfg, state.sim, action), action)
     info = out["info"] | {"action_nonfinite": nonfinite}
     obs = observe(cfg, stepped, info["was_alive"], stepped.alive)
     if cfg.autoreset:
         ended = info["world_done"]
         info = info | {"final_obs": obs}
         stepped = reset_worlds(cfg, stepped, default_sim, ended)
-        fresh = observe(cfg, stepped, stepped.alive, stepped.alive)
+        fresh = observe_state(cfg, stepped)
         obs = jnp.where(ended[:, None, None], fresh, obs)
     return stepped, (obs, out["reward"], out["terminated"], out["truncated"], info)
-
-
-@functools.cache
-def compiled_packed_step(cfg: SwarmConfig) -> Callable:
-    """`step` for `cfg` with its outputs packed for one host copy per dtype (`transfer.packed_step`)."""
-    return transfer.packed_step(functools.partial(step, cfg))
-
-
-@functools.cache
-def compiled_reset(cfg: SwarmConfig) -> Callable:
-    """Jitted `(state, default_sim, mask) -> (state, obs)` for `cfg`."""
-
-    def reset(state: SwarmState, default_sim: SimData, mask: jax.Array) -> tuple[SwarmState, jax.Array]:
-        state = reset_worlds(cfg, state, default_sim, mask)
-        return state, observe(cfg, state, state.alive, state.alive)
-
-    return jax.jit(reset)

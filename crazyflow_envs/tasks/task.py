@@ -169,11 +169,16 @@ def crashed(task: Task, prev: SimData, sim: SimData) -> jax.Array:
     return out | flipped | floor | ~is_finite(sim)
 
 
-def is_finite(sim: SimData) -> jax.Array:
-    """(W,) bool: every state entry of the world is finite."""
+def finite_drones(sim: SimData) -> jax.Array:
+    """(W, D) bool: every state entry of the drone is finite."""
     s = sim.states
     leaves = (s.pos, s.quat, s.vel, s.ang_vel, s.rotor_vel)
-    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x), axis=(1, 2)) for x in leaves]), axis=0)
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x), axis=-1) for x in leaves]), axis=0)
+
+
+def is_finite(sim: SimData) -> jax.Array:
+    """(W,) bool: every state entry of the world is finite."""
+    return jnp.all(finite_drones(sim), axis=1)
 
 
 def common_terms(sim: SimData, action: jax.Array, prev_action: jax.Array, crash: jax.Array) -> dict[str, jax.Array]:

@@ -17,7 +17,7 @@ def crash(venv: SwarmSB3VecEnv, world: int, drone: int) -> None:
     """Put a drone on the floor so that it terminates at the next step."""
     s = venv.env.state
     pos = s.sim.states.pos.at[world, drone, 2].set(0.01)
-    venv.env._state = s.replace(sim=s.sim.replace(states=s.sim.states.replace(pos=pos)))
+    venv.env.state = s.replace(sim=s.sim.replace(states=s.sim.states.replace(pos=pos)))
 
 
 def test_entries_shapes_and_time_limit_contract():

@@ -116,7 +116,7 @@ def test_diverged_world_is_flagged_terminated_and_reset_without_leaking():
     u = env.unwrapped
     s = u.state.sim.states
     bad = u.state.replace(sim=u.state.sim.replace(states=s.replace(vel=s.vel.at[1].set(jnp.nan))))
-    u._state = bad
+    u.state = bad
     obs, reward, term, trunc, info = env.step(np.zeros((3, 4), np.float32))
     np.testing.assert_array_equal(info["diverged"], [False, True, False])
     assert term[1] and np.all(np.isfinite(reward))

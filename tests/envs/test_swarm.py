@@ -27,7 +27,7 @@ def move_drones(batch: BatchedSwarmEnv, pos: dict[tuple[int, int], list[float]],
     states = s.sim.states.replace(pos=p)
     if vel is not None:
         states = states.replace(vel=jnp.full_like(states.vel, vel))
-    batch._state = s.replace(sim=s.sim.replace(states=states))
+    batch.state = s.replace(sim=s.sim.replace(states=states))
 
 
 def zero_actions(env: SwarmEnv) -> dict[str, np.ndarray]:

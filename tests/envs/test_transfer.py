@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 import crazyflow_envs  # noqa: F401
-from crazyflow_envs import transfer
 from crazyflow_envs.swarm import BatchedSwarmEnv
 from crazyflow_envs.vector_info import per_env_lists
+from sim import packing
 
 
 def test_pack_unpack_round_trip_keeps_values_shapes_and_dtypes():
@@ -24,16 +24,16 @@ def test_pack_unpack_round_trip_keeps_values_shapes_and_dtypes():
         "flag": rng.random(n) > 0.5, "idx": rng.integers(0, 9, (n, 2, 2)).astype(np.int32),
         "nested": ({"c": rng.normal(size=(n, 1)).astype(np.float32)},),
     }  # fmt: skip
-    layout = transfer.layout_of(tree, n)
+    layout = packing.layout_of(tree, n)
     assert len(layout.dtypes) == 3  # float32, bool, int32: three copies instead of five
-    buffers = jax.jit(lambda t: transfer.pack(layout, t))(jax.tree.map(jnp.asarray, tree))
-    out = transfer.unpack(layout, jax.device_get(buffers))
+    buffers = jax.jit(lambda t: packing.pack(layout, t))(jax.tree.map(jnp.asarray, tree))
+    out = packing.unpack(layout, jax.device_get(buffers))
     assert jax.tree.structure(out) == jax.tree.structure(tree)
     for x, y in zip(jax.tree.leaves(tree), jax.tree.leaves(out), strict=True):
         assert x.dtype == y.dtype and x.shape == y.shape
         np.testing.assert_array_equal(x, y)
     with pytest.raises(ValueError, match="leading dimension"):
-        transfer.layout_of({"scalar": jnp.zeros(())}, n)
+        packing.layout_of({"scalar": jnp.zeros(())}, n)
 
 
 # 320 envs: the packed state and the compact autoreset (a few worlds resampled) both take part.
@@ -88,14 +88,22 @@ def _raw(x: jax.Array) -> jax.Array:
 def test_swarm_numpy_outputs_equal_the_unpacked_step():
     from crazyflow_envs.swarm import core
 
-    env = BatchedSwarmEnv(3, 4)
+    # Short episodes, so the same-step autoreset of whole worlds happens on the packed state too.
+    env = BatchedSwarmEnv(3, 4, max_episode_time=0.1)
     env.reset(seed=0)
     state = env.state
-    a = np.random.default_rng(2).uniform(-1, 1, (3, 4, 4)).astype(np.float32)
     unpacked = jax.jit(functools.partial(core.step, env.cfg))
-    ref = jax.device_get(unpacked(state, env.sim.default_data, jnp.asarray(a))[1])
-    ours = env.step(a)
-    assert jax.tree.structure(ours) == jax.tree.structure(ref)
-    for x, y in zip(jax.tree.leaves(ours), jax.tree.leaves(ref), strict=True):
-        assert x.dtype == y.dtype and x.shape == y.shape
-        np.testing.assert_array_equal(x, y)
+    rng = np.random.default_rng(2)
+    for _ in range(8):
+        a = rng.uniform(-1, 1, (3, 4, 4)).astype(np.float32)
+        state, ref = unpacked(state, env.sim.default_data, jnp.asarray(a))
+        ours = env.step(a)
+        assert jax.tree.structure(ours) == jax.tree.structure(jax.device_get(ref))
+        for x, y in zip(jax.tree.leaves(ours), jax.tree.leaves(jax.device_get(ref)), strict=True):
+            assert x.dtype == y.dtype and x.shape == y.shape
+            _assert_same(x, y)
+    assert np.asarray(state.steps).max() < 8  # worlds were reset on the way
+    # The packed state, and the sim's view of it, are the unpacked step's.
+    for x, y in zip(jax.tree.leaves(env.state), jax.tree.leaves(state), strict=True):
+        _assert_same(np.asarray(_raw(x)), np.asarray(_raw(y)))
+    _assert_same(np.asarray(env.sim.data.states.pos), np.asarray(state.sim.states.pos))

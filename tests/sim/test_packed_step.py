@@ -121,7 +121,7 @@ def test_large_sims_step_without_packing():
     assert not sim._packs
     sim.attitude_control(np.full((MAX_PACKED_DRONES + 1, 1, 4), 0.3, np.float32))
     sim.step(2)
-    assert sim._packed is None and sim._pending_cmd is None
+    assert not sim._carry.is_packed and sim._pending_cmd is None
     np.testing.assert_array_equal(sim.data.controls.attitude.cmd[..., 3], np.float32(0.3))
 
 

@@ -315,4 +315,4 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
 
     @state.setter
     def state(self, value: core.EnvState) -> None:
-        self._driver.state = value
+        self._driver.assign(value)

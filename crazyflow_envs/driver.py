@@ -65,6 +65,15 @@ class Driver:
         self._carry.tree, self._started = value, True
         self.sim.data_from(lambda: self._carry.tree.sim)  # our own compiled output: unchecked, read lazily
 
+    def assign(self, value: Any) -> None:  # noqa: ANN401
+        """Set the state from outside (a user's edit of `state`); ValueError unless it has the state's structure."""
+        current = self.state
+        expected = [(x.shape, x.dtype) for x in jax.tree.leaves(current)]
+        got = [(getattr(x, "shape", None), getattr(x, "dtype", None)) for x in jax.tree.leaves(value)]
+        if jax.tree.structure(value) != jax.tree.structure(current) or got != expected:
+            raise ValueError(f"state must be a {type(current).__name__} with this env's leaf shapes and dtypes")
+        self.state = self.sim.place(value)
+
     def reset(self, state: Any, mask: jax.Array) -> Any:  # noqa: ANN401
         """Reset the masked worlds of `state`, which becomes the env's state; returns the observation."""
         self.state, obs = self._reset(state, self.sim.default_data, mask)

@@ -197,7 +197,7 @@ class BatchedSwarmEnv:
 
     @state.setter
     def state(self, value: core.SwarmState) -> None:
-        self._driver.state = value
+        self._driver.assign(value)
 
     def render(self, world: int = 0, width: int = 640, height: int = 480, mode: str = "rgb_array") -> np.ndarray | None:
         """(height, width, 3) uint8 RGB image of world `world` through the sim's MuJoCo renderer.

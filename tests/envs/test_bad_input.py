@@ -66,6 +66,16 @@ def test_step_before_reset_and_after_close():
         env.reset()
 
 
+def test_assigned_state_must_be_the_envs(env):
+    env.reset(seed=1)
+    state = env.unwrapped.state
+    for bad in (3, {"sim": state.sim}, state.replace(steps=state.steps[:2])):
+        with pytest.raises(ValueError, match="state must be"):
+            env.unwrapped.state = bad
+    env.unwrapped.state = state.replace(steps=state.steps + 7)  # an edited state of the right form is taken
+    np.testing.assert_array_equal(np.asarray(env.unwrapped.state.steps), np.asarray(state.steps) + 7)
+
+
 def test_unknown_reset_option(env):
     with pytest.raises(ValueError, match="unknown reset option 'goal_minimum'"):
         env.reset(options={"goal_minimum": [0, 0, 0]})

@@ -371,7 +371,7 @@ class Sim:
         if shape != expected:
             raise ValueError(f"cmd for {mode.value}_control must have shape {expected}, got {shape}")
         self._take_deferred()
-        dtype = self._carry.tree.states.pos.dtype
+        dtype = self.default_data.states.pos.dtype
         if not isinstance(cmd, jax.Array):
             arr = np.asarray(cmd)
             if not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):

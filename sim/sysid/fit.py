@@ -310,6 +310,12 @@ def fit(log: FlightLog, start: DroneFile, config: FitConfig | None = None, verbo
     )  # fmt: skip
 
 
+#: Relative singular-value cutoff of the Levenberg-Marquardt solve on unit-column Jacobians: well
+#: above float32 rounding of the rollout's derivatives, well below the weakest identifiable
+#: direction (the yaw triple of the so_rpy family, 1e-2).
+_RCOND = 1e-5
+
+
 def _gauss_newton(weighted, theta: dict, iterations: int, verbose: bool) -> tuple[dict, list[float]]:  # noqa: ANN001
     """Levenberg-Marquardt on the residual vector `weighted(theta)`; the Jacobian comes from forward mode.
 
@@ -327,10 +333,19 @@ def _gauss_newton(weighted, theta: dict, iterations: int, verbose: bool) -> tupl
     for i in range(iterations):
         j = jac(flat)
         norms = jnp.linalg.norm(j, axis=0)
-        # least squares on [J; sqrt(damping) diag(|J_i|)] (QR, not the squared-conditioned normal
-        # equations: float32); structurally zero entries (no effect on the residuals) take no step
-        reg = jnp.diag(jnp.sqrt(damping) * norms + (norms == 0))
-        step = jnp.linalg.lstsq(jnp.concatenate([j, reg]), jnp.concatenate([-res, jnp.zeros_like(flat)]))[0]
+        # The step is solved for the parameters scaled to unit Jacobian columns (Marquardt's
+        # scaling): least squares on [J D^-1; sqrt(damping) I], D = diag(|J_i|), by SVD, not the
+        # squared-conditioned normal equations (float32). The column norms span two orders of
+        # magnitude (first_principles: thrust k2 45, vertical drag 0.4), and lstsq's default
+        # cutoff, eps * (number of residuals) = 2 % of the largest singular value, dropped the
+        # drag's direction from every unscaled step: the fit stopped with the vertical drag 30 %
+        # off. Scaled, the singular values lie between 0.6 and 1.4 there (0.009 to 1.4 for
+        # so_rpy_rotor_drag, whose yaw triple scales together); below `_RCOND` they are float32
+        # noise. Structurally zero entries (no effect on the residuals) take no step.
+        d = jnp.where(norms > 0, norms, 1.0)
+        reg = jnp.diag(jnp.sqrt(damping) * (norms > 0) + (norms == 0))
+        a, b = jnp.concatenate([j / d, reg]), jnp.concatenate([-res, jnp.zeros_like(flat)])
+        step = jnp.linalg.lstsq(a, b, rcond=_RCOND)[0] / d
         new_res = fun(flat + step)
         new_loss = float(new_res @ new_res)
         if np.isfinite(new_loss) and new_loss < loss:

@@ -135,6 +135,25 @@ def test_perturb_holds_the_linear_curve_terms_the_fit_holds():
     assert recovery_errors(truth, start.table)["thrust_coef"] == pytest.approx(abs(k2_start / k2_true - 1))
 
 
+@pytest.mark.unit
+def test_levenberg_marquardt_steps_along_weak_columns_of_a_tall_jacobian():
+    """A parameter whose Jacobian column is 0.5 % of the largest still moves (the vertical drag's case).
+
+    With 200,000 residuals, lstsq's default cutoff (float32 eps times the number of rows, 2.4 %)
+    would drop that direction from an unscaled step and leave the parameter at its start.
+    """
+    import jax.numpy as jnp
+
+    from sim.sysid.fit import _gauss_newton
+
+    rng = np.random.default_rng(0)
+    a = jnp.asarray(rng.normal(size=(200_000, 2)) * [1.0, 0.005] / np.sqrt(200_000), jnp.float32)
+    truth = jnp.array([0.3, -0.2], jnp.float32)
+    theta, loss = _gauss_newton(lambda th: a @ (th["x"] - truth), {"x": jnp.zeros(2, jnp.float32)}, 3, False)
+    np.testing.assert_allclose(theta["x"], truth, rtol=1e-3)
+    assert loss[-1] < 1e-6 * float(jnp.sum((a @ truth) ** 2))
+
+
 def _replay(sim, log, start: int, n: int) -> np.ndarray:
     """Positions (n, 3) of `sim` fed the logged attitude commands from the logged state at `start`."""
     s = sim.data.states

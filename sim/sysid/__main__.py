@@ -15,7 +15,7 @@ import numpy as np
 from sim.config import Dynamics
 from sim.drone_file import load_drone_file, shipped_drone, write_drone_file
 from sim.params import available_drones
-from sim.sysid.fit import FitConfig, PredictionError, fit
+from sim.sysid.fit import HORIZONS, FitConfig, PredictionError, fit
 from sim.sysid.log import load_log
 
 
@@ -36,7 +36,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--drone", default="cf2x_L250", choices=available_drones(), help="starting model and geometry")
     parser.add_argument("--out", type=Path, help="write the fitted drone file here (TOML)")
     parser.add_argument("--iterations", type=int, default=FitConfig.iterations)
-    parser.add_argument("--horizon", type=float, default=FitConfig.horizon, help="scored window length [s]")
+    parser.add_argument(
+        "--horizon", type=float, help="scored window length [s] (default: sim.sysid.fit.HORIZONS of the model)"
+    )
     parser.add_argument("--held-out", type=float, default=FitConfig.held_out, help="fraction of the log kept out")
     parser.add_argument(
         "--truth", type=Path, help="drone file with the true parameters (synthetic logs): report the errors"
@@ -44,7 +46,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     log = load_log(args.log)
     start = shipped_drone(args.drone, args.dynamics, name=f"{args.drone}_fit")
-    cfg = FitConfig(iterations=args.iterations, horizon=args.horizon, held_out=args.held_out)
+    horizon = HORIZONS[Dynamics(args.dynamics)] if args.horizon is None else args.horizon
+    cfg = FitConfig(iterations=args.iterations, horizon=horizon, held_out=args.held_out)
     print(f"log {args.log}: {len(log)} samples at {log.rate:.1f} Hz ({len(log) / log.rate:.1f} s)")
     result = fit(log, start, cfg, verbose=True)
     print(f"fit took {result.seconds:.1f} s ({cfg.iterations} iterations)")

@@ -64,11 +64,22 @@ def fit_mask(dynamics: Dynamics, field: str, shape: tuple[int, ...]) -> np.ndarr
     return np.ones(shape, bool) if mask is None else np.broadcast_to(np.asarray(mask, bool), shape)
 
 
+#: Default `FitConfig.horizon` per model [s]. Drag acts through the velocity, so its effect on a
+#: window's prediction grows with the window's length (velocity error ~ t, position ~ t^2), while
+#: that of the noise on the logged start state, where each window begins, stays flat (velocity)
+#: or grows ~ t (position): 0.6 s windows halve the drag's noise-driven error against 0.3 s
+#: (first_principles, 60 s log: vertical drag 4.3 % -> 2.5 %; docs/simulator/sysid.md). The
+#: models without drag keep 0.3 s.
+HORIZONS = {
+    Dynamics.so_rpy: 0.3, Dynamics.so_rpy_rotor: 0.3, Dynamics.so_rpy_rotor_drag: 0.6, Dynamics.first_principles: 0.6,
+}  # fmt: skip
+
+
 @dataclasses.dataclass(frozen=True)
 class FitConfig:
     """Settings of `fit`; the defaults suit 100 to 500 Hz Crazyflie logs."""
 
-    horizon: float = 0.3  # length of the scored part of each window [s]
+    horizon: float | None = None  # length of the scored part of each window [s]; None: `HORIZONS` of the model
     warmup: float = 1.5  # pinned warm-up before it, for models with rotor or thrust state [s] (10 rotor time constants)
     stride: float = 0.15  # time between window starts [s]
     held_out: float = 0.25  # fraction of the log, at its end, kept out of the fit for validation
@@ -234,7 +245,8 @@ def fit(log: FlightLog, start: DroneFile, config: FitConfig | None = None, verbo
     n_sub = round(n_sub)
     has_hidden = dynamics != Dynamics.so_rpy  # rotor speeds or the thrust lag
     warmup = round(cfg.warmup * log.rate) if has_hidden else 0
-    horizon, stride = max(1, round(cfg.horizon * log.rate)), max(1, round(cfg.stride * log.rate))
+    horizon_s = HORIZONS[dynamics] if cfg.horizon is None else cfg.horizon
+    horizon, stride = max(1, round(horizon_s * log.rate)), max(1, round(cfg.stride * log.rate))
     split = round(len(log) * (1.0 - cfg.held_out))
     train = make_windows(log, 0, split, warmup, horizon, stride)
     test = make_windows(log, split, len(log), warmup, horizon, stride)

@@ -66,9 +66,13 @@ class FlightPlan:
       yaw dynamics at moderate speeds;
     - fast straight passes of `pass_length` along x, then along y (peak speed
       pi / 2 * pass_length / hold, 1.6 m/s by default): the horizontal drag;
-    - a climb from `z_low` to `z_high` and a descent back: the vertical drag and, with the thrust
-      steps, a wide range of rotor speeds (the W and W^2 terms of the thrust and torque curves
-      separate only over a wide range).
+    - two climbs from `z_low` to `z_high`, each followed by a descent back: the vertical drag
+      and, with the thrust steps, a wide range of rotor speeds (the W and W^2 terms of the thrust
+      and torque curves separate only over a wide range). The vertical drag shows only while
+      the drone moves vertically, and it has to stand out of the noise on each window's logged
+      start velocity: one climb and descent per cycle (25 % of the flight) left the vertical
+      drag of first_principles 2.5 % off on a 60 s log (0.6 s windows), two (41 %) 1.7 %. Faster vertical legs
+      are no way out: they exceed the weak drones' thrust margin (docs/simulator/sysid.md).
 
     Throughout, every `kick_period` a random step is added to the attitude setpoint that the
     position loop wrote: roll and pitch up to `kick_rp` [rad], yaw up to `kick_yaw` [rad],
@@ -93,7 +97,9 @@ class FlightPlan:
     #: The legs of one cycle, repeated (pass directions reversed every other cycle): "box" (a
     #: random waypoint in the box), "x_start"/"x_end" and "y_start"/"y_end" (the ends of a pass),
     #: "climb" (to `z_high`, taking `climb_hold`) and "descent" (to `z_low`, taking `descent_hold`).
-    cycle: tuple[str, ...] = ("box", "x_start", "x_end", "box", "y_start", "y_end", "box", "climb", "descent")
+    cycle: tuple[str, ...] = (
+        "box", "x_start", "x_end", "box", "y_start", "y_end", "box", "climb", "descent", "climb", "descent",
+    )  # fmt: skip
 
     def __post_init__(self) -> None:
         bad = [leg for leg in self.cycle if leg not in LEGS]
@@ -114,8 +120,8 @@ BOX_PLAN = FlightPlan(hold=1.5, cycle=("box",), kick_yaw=0.0, kick_thrust=(0.0, 
 #: first_principles needs the full plan (a wide range of rotor speeds for its thrust and torque
 #: curves, yaw steps for the torque, speed for the drag); so_rpy and so_rpy_rotor's attitude
 #: coefficients come out best from the box-only flight. so_rpy_rotor_drag's drag needs the full
-#: plan's passes (drag 3.0 %, attitude 2.3 % on 60 s; box-only: drag 4.7 %, attitude 1.0 % on
-#: 30 s); neither flight gets every key within 2 % (docs/simulator/sysid.md, "Results").
+#: plan's passes and climbs, and a 60 s log: drag 2.2 %, attitude 1.4 % (box-only, 30 s: drag
+#: 4.7 %; docs/simulator/sysid.md, "Results").
 DEFAULT_PLANS: dict[Dynamics, FlightPlan] = {
     Dynamics.so_rpy: BOX_PLAN,
     Dynamics.so_rpy_rotor: BOX_PLAN,
@@ -141,9 +147,9 @@ def _kick_stage(kicks: np.ndarray, period: int, state_period: int) -> StageFn:
 def waypoints(duration: float, plan: FlightPlan, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """Waypoints of `plan`: (n, 4) [x, y, z m, yaw rad], the first at (0, 0, 1) m, and (n - 1,) leg times [s].
 
-    The legs follow `plan.cycle` (by default nine: box point, pass start and end along x, box
-    point, pass along y, box point, climb to `z_high` in `climb_hold`, descent to `z_low` in
-    `descent_hold`), then the next cycle, with the pass directions reversed. Yaw is random in
+    The legs follow `plan.cycle` (by default eleven: box point, pass start and end along x, box
+    point, pass along y, box point, then twice a climb to `z_high` in `climb_hold` and a descent
+    to `z_low` in `descent_hold`), then the next cycle, with the pass directions reversed. Yaw is random in
     [-1, 1] rad.
     """
     rng = np.random.default_rng(seed)

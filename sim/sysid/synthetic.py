@@ -111,8 +111,9 @@ class FlightPlan:
 LEGS = ("box", "x_start", "x_end", "y_start", "y_end", "climb", "descent")
 
 #: The box-only flight: waypoints every 1.5 s in the small box, roll and pitch steps only. It
-#: identifies the so_rpy family's attitude coefficients best (so_rpy within 1.2 % on a 30 s log,
-#: 2.5 % with the full plan, 2.6 % with its passes and climbs but no yaw or thrust steps;
+#: identified the so_rpy family's attitude coefficients best (so_rpy within 1.2 % on a 30 s log,
+#: 2.5 % with the full plan, 2.6 % with its passes and climbs but no yaw or thrust steps, all
+#: with the old, cut-off Levenberg-Marquardt step; with today's the yaw triple is 2.6 % off:
 #: docs/simulator/sysid.md, "Results").
 BOX_PLAN = FlightPlan(hold=1.5, cycle=("box",), kick_yaw=0.0, kick_thrust=(0.0, 0.0))
 

@@ -68,7 +68,8 @@ def test_linear_schedule_decays_sb3_learning_rate_to_zero():
     schedule = learning_rate(settings.agent)
     # SB3 calls it with the remaining progress: 1 at the start, 0 at the end
     assert schedule(1.0) == pytest.approx(0.002) and schedule(0.25) == pytest.approx(0.0005) and schedule(0.0) == 0.0
-    assert learning_rate(OmegaConf.to_object(_compose([])).agent) == 1e-3
+    # constant: the plain value (env=landing: a pair without a recipe, configs/agent/ppo.yaml as it is)
+    assert learning_rate(OmegaConf.to_object(_compose(["env=landing"])).agent) == 1e-3
 
 
 def test_unknown_keys_fail_in_composition():

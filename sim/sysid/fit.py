@@ -3,6 +3,10 @@
 The log is cut into short windows. Each window's rollout starts from the logged state, so errors
 cannot grow over the whole flight (multiple shooting): the loss is a sum of short, well
 conditioned pieces, all rolled out in one batched call of the sim's step (one world per window).
+The position and attitude a window starts from (and is pinned to through a warm-up) are the log
+smoothed by a centred local polynomial fit (`smooth_states`): the sensor noise on one sample
+would otherwise enter the whole window's prediction and bias the fit (the errors-in-variables
+bias of a regression on noisy inputs). The scored samples are compared with the raw log.
 Models with a state the log does not hold (rotor speeds, the so_rpy_rotor* thrust lag) run a
 warm-up first: the body state is pinned to the log sample by sample while that hidden state
 follows the logged commands, so it has forgotten its guess when the scored part begins.
@@ -82,6 +86,7 @@ class FitConfig:
     horizon: float | None = None  # length of the scored part of each window [s]; None: `HORIZONS` of the model
     warmup: float = 1.5  # pinned warm-up before it, for models with rotor or thrust state [s] (10 rotor time constants)
     stride: float = 0.15  # time between window starts [s]
+    smooth: float = 0.05  # length of the centred fit that estimates the start position and attitude [s]; 0: raw
     held_out: float = 0.25  # fraction of the log, at its end, kept out of the fit for validation
     sim_freq: int = 500  # sim step rate of the model [Hz]; a multiple of the log rate
     iterations: int = 100  # Adam steps
@@ -101,6 +106,7 @@ class Windows:
     vel: jax.Array  # (S, B + H + 1, 3)
     ang_vel: jax.Array  # (S, B + H + 1, 3)
     cmd: jax.Array  # (S, B + H, 4)
+    start: tuple[jax.Array, ...]  # (pos, quat, vel, ang_vel), each (S, B + 1, ...): the smoothed pinned states
     warmup: int  # B, pinned samples
     horizon: int  # H, scored samples
 
@@ -129,8 +135,42 @@ class FitResult:
     seconds: float  # wall time of the fit, compilation included [s]
 
 
-def make_windows(log: FlightLog, start: int, stop: int, warmup: int, horizon: int, stride: int) -> Windows:
-    """Windows whose scored part starts in samples [start, stop) and ends before `stop`."""
+def smooth_states(log: FlightLog, samples: int) -> tuple[np.ndarray, ...]:
+    """(pos, quat, vel, ang_vel) of `log`, positions and attitudes replaced by a local cubic fit over `samples`.
+
+    A Savitzky-Golay filter, centred but within `samples` // 2 of the log's ends. Its value at the
+    centre is that of the centred quadratic fit: exact for cubics and for a step of the second
+    derivative at the centre, while white noise shrinks by sqrt(3 (3 m^2 + 3 m - 1) / ((2 m - 1)
+    (2 m + 1) (2 m + 3))), m = (samples - 1) / 2: to 0.70 for 5 samples, 0.45 for 11. Steps of
+    the second derivative off the centre (a setpoint kick inside the span) bias it, more the
+    longer the span: on so_rpy's noise-free 8 s log the attitude fitted over 0.1 s moved the
+    pitch gains 1.3 %, over 0.05 s 0.004 % (docs/simulator/sysid.md). Velocities and body
+    rates have a kink (a step of their derivative) at each command change, and a centred fit
+    rounds a kink off even at the centre: smoothed body rates (0.1 s) moved so_rpy's roll and
+    pitch gains 5 %, so they stay raw. The quaternions are first made sign-continuous (q and -q
+    are one attitude), then fitted per component and renormalised. `samples` < 5 keeps the log
+    as it is; an even number is rounded up.
+    """
+    from scipy.signal import savgol_filter
+
+    if samples < 5:
+        return log.pos, log.quat, log.vel, log.ang_vel
+    samples += 1 - samples % 2
+    if samples > len(log):
+        raise ValueError(f"the start-state fit spans {samples} samples, the log only {len(log)}; lower `smooth`")
+    flips = np.sign(np.sum(log.quat[1:] * log.quat[:-1], axis=-1))
+    signs = np.cumprod(np.concatenate([[1.0], np.where(flips < 0, -1.0, 1.0)]))
+    pos, quat = (savgol_filter(a, samples, 3, axis=0) for a in (log.pos, log.quat * signs[:, None]))
+    return pos, quat / np.linalg.norm(quat, axis=-1, keepdims=True), log.vel, log.ang_vel
+
+
+def make_windows(
+    log: FlightLog, start: int, stop: int, warmup: int, horizon: int, stride: int, smooth: int = 0,
+) -> Windows:  # fmt: skip
+    """Windows whose scored part starts in samples [start, stop) and ends before `stop`.
+
+    The pinned start states come from `smooth_states(log, smooth)`.
+    """
     first = max(start, warmup)
     starts = np.arange(first, stop - horizon, stride)
     if len(starts) == 0:
@@ -144,9 +184,11 @@ def make_windows(log: FlightLog, start: int, stop: int, warmup: int, horizon: in
     def take(a: np.ndarray, index: np.ndarray) -> jax.Array:
         return jnp.asarray(a[index], f32)
 
+    pinned = idx[:, : warmup + 1]
     return Windows(
         pos=take(log.pos, idx), quat=take(log.quat, idx), vel=take(log.vel, idx), ang_vel=take(log.ang_vel, idx),
-        cmd=take(log.cmd, idx[:, :-1]), warmup=warmup, horizon=horizon,
+        cmd=take(log.cmd, idx[:, :-1]), start=tuple(take(a, pinned) for a in smooth_states(log, smooth)),
+        warmup=warmup, horizon=horizon,
     )  # fmt: skip
 
 
@@ -186,12 +228,13 @@ def rollout(step, data: SimData, params: SimParams, win: Windows, n_sub: int, co
         pin = k <= win.warmup  # pin the body to the log through the warm-up and at the scored start
 
         def pinned(logged: jax.Array, own: jax.Array) -> jax.Array:
-            return jnp.where(pin, logged[:, k][:, None], own)
+            return jnp.where(pin, logged[:, jnp.minimum(k, win.warmup)][:, None], own)
 
         st = d.states
+        pos, quat, vel, ang_vel = win.start
         st = st.replace(
-            pos=pinned(win.pos, st.pos), quat=pinned(win.quat, st.quat), vel=pinned(win.vel, st.vel),
-            ang_vel=pinned(win.ang_vel, st.ang_vel),
+            pos=pinned(pos, st.pos), quat=pinned(quat, st.quat), vel=pinned(vel, st.vel),
+            ang_vel=pinned(ang_vel, st.ang_vel),
         )  # fmt: skip
         d = step(stage_command(d.replace(states=st), win.cmd[:, k][:, None], control), n_sub)
         return d, (d.states.pos[:, 0], d.states.quat[:, 0], d.states.vel[:, 0])
@@ -248,8 +291,9 @@ def fit(log: FlightLog, start: DroneFile, config: FitConfig | None = None, verbo
     horizon_s = HORIZONS[dynamics] if cfg.horizon is None else cfg.horizon
     horizon, stride = max(1, round(horizon_s * log.rate)), max(1, round(cfg.stride * log.rate))
     split = round(len(log) * (1.0 - cfg.held_out))
-    train = make_windows(log, 0, split, warmup, horizon, stride)
-    test = make_windows(log, split, len(log), warmup, horizon, stride)
+    smooth = round(cfg.smooth * log.rate)
+    train = make_windows(log, 0, split, warmup, horizon, stride, smooth)
+    test = make_windows(log, split, len(log), warmup, horizon, stride, smooth)
 
     base = params_from_table(start.table, 1, 1)
     f32 = base.mass.dtype

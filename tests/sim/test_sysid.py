@@ -154,6 +154,35 @@ def test_levenberg_marquardt_steps_along_weak_columns_of_a_tall_jacobian():
     assert loss[-1] < 1e-6 * float(jnp.sum((a @ truth) ** 2))
 
 
+@pytest.mark.unit
+def test_start_states_are_smoothed_without_bias_and_across_quaternion_sign_flips():
+    """`smooth_states` keeps a cubic motion exact, shrinks white noise to 0.45 (11 samples), aligns q and -q."""
+    from sim.sysid.fit import smooth_states
+
+    n, rate = 400, 100.0
+    t = np.arange(n) / rate
+    yaw = 0.4 * t + 0.3 * t**2 - 0.1 * t**3  # a cubic in time: the local cubic fit is exact for it
+    quat = np.stack([np.zeros(n), np.zeros(n), np.sin(yaw / 2), np.cos(yaw / 2)], axis=-1)
+    pos = np.stack([t, t**2, t**3], axis=-1)
+    clean = make_log(time=t, pos=pos, quat=quat, vel=np.zeros((n, 3)), cmd=np.ones((n, 4)))
+    s_pos, s_quat, _, _ = smooth_states(clean, 11)
+    np.testing.assert_allclose(s_pos, pos, atol=1e-9)
+    np.testing.assert_allclose(np.abs(np.sum(s_quat * quat, -1)), 1.0, atol=1e-6)  # the cubic yaw up to O(rate^-4)
+
+    rng = np.random.default_rng(0)
+    noise = rng.normal(0.0, 0.003, n)
+    flips = np.where(rng.random(n) < 0.5, -1.0, 1.0)[:, None]  # a log may hold q or -q at any sample
+    noisy_quat = flips * np.stack([np.zeros(n), np.zeros(n), np.sin((yaw + noise) / 2), np.cos((yaw + noise) / 2)], -1)
+    noisy = make_log(time=t, pos=pos, quat=noisy_quat, vel=np.zeros((n, 3)), cmd=np.ones((n, 4)))
+    s_quat = smooth_states(noisy, 11)[1]
+    np.testing.assert_allclose(np.linalg.norm(s_quat, axis=-1), 1.0, atol=1e-12)
+    err = 2.0 * np.arccos(np.clip(np.abs(np.sum(s_quat * quat, -1)), 0.0, 1.0))
+    assert np.sqrt(np.mean(err**2)) < 0.55 * 0.003
+    assert smooth_states(noisy, 4)[1] is noisy.quat  # no smoothing: the raw samples
+    with pytest.raises(ValueError, match="smooth"):
+        smooth_states(noisy, n + 1)
+
+
 def _replay(sim, log, start: int, n: int) -> np.ndarray:
     """Positions (n, 3) of `sim` fed the logged attitude commands from the logged state at `start`."""
     s = sim.data.states

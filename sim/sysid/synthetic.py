@@ -113,8 +113,8 @@ LEGS = ("box", "x_start", "x_end", "y_start", "y_end", "climb", "descent")
 #: The box-only flight: waypoints every 1.5 s in the small box, roll and pitch steps only. It
 #: identified the so_rpy family's attitude coefficients best (so_rpy within 1.2 % on a 30 s log,
 #: 2.5 % with the full plan, 2.6 % with its passes and climbs but no yaw or thrust steps, all
-#: with the old, cut-off Levenberg-Marquardt step; with today's the yaw triple is 2.6 % off:
-#: docs/simulator/sysid.md, "Results").
+#: with the old, cut-off Levenberg-Marquardt step; with today's the yaw triple is 1.7 % off
+#: from smoothed window start states: docs/simulator/sysid.md, "Results").
 BOX_PLAN = FlightPlan(hold=1.5, cycle=("box",), kick_yaw=0.0, kick_thrust=(0.0, 0.0))
 
 #: The flight `fly` (and the CLI) flies for each model by default: the one that identifies it.

@@ -226,7 +226,7 @@ def test_so_rpy_fit_recovers_parameters_within_2_percent_from_a_noisy_log():
     start = shipped_drone("cf2x_L250", "so_rpy")
     truth = perturb(start, seed=1)
     result = fit(fly(truth, duration=30.0, log_freq=100, seed=2), start)
-    assert max(recovery_errors(truth, result.fitted).values()) < 0.02  # 1.1 %, box-only flight: docs/simulator/sysid.md
+    assert max(recovery_errors(truth, result.fitted).values()) < 0.02  # 1.7 % (yaw): docs/simulator/sysid.md
     te0, te1 = result.held_out_error
     assert te1.att < te0.att / 5
 

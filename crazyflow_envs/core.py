@@ -64,10 +64,9 @@ def sanitize_action(action: jax.Array, live: jax.Array | None = None) -> tuple[j
     Returns (action, bool per drone: the (live) drone's action had a non-finite entry).
     """
     bad = jnp.any(~jnp.isfinite(action), axis=-1)
-    if live is not None:
-        bad = bad & live
-    hover = bad if live is None else bad | ~live
-    return jnp.clip(jnp.where(hover[..., None], 0.0, action), -1.0, 1.0), bad
+    if live is None:
+        return jnp.clip(jnp.where(bad[..., None], 0.0, action), -1.0, 1.0), bad
+    return jnp.clip(jnp.where((bad | ~live)[..., None], 0.0, action), -1.0, 1.0), bad & live
 
 
 def advance(cfg: DroneConfig, sim: SimData, action: jax.Array) -> SimData:

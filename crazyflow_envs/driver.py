@@ -135,16 +135,16 @@ class Driver:
 
 
 def env_sim(
-    n_worlds: int, n_drones: int, *, freq: int, sim_freq: int, dynamics: Any, control: Any, **kwargs: Any
-) -> Sim:  # noqa: ANN401
+    n_worlds: int, n_drones: int, *, freq: int, sim_freq: int, dynamics: Any, control: Any,
+    devices: int | list | None = None, **kwargs: Any,
+) -> Sim:  # noqa: ANN401  # fmt: skip
     """The `Sim` under an env: its control loops at the env's rate, and its drones start every episode at hover.
 
-    `kwargs` go to `Sim` (drone, integrator, device, devices, step_kernel, controller).
+    `devices` None means one device; `kwargs` go to `Sim` (drone, integrator, device, step_kernel, controller).
     """
     dynamics = check_dynamics(dynamics)
     attitude_freq = sim_freq if dynamics_model(dynamics).rotor_level else freq
     state_freq = min(freq, 100) if control == "state" else 100
-    devices = kwargs.pop("devices", None)
     # One device unless asked: an env step's many small outputs cost a buffer per shard, and at 1024 envs
     # on two CPU cores the split was 18 % slower at one substep (BENCHMARKS.md, "Both cores").
     sim = Sim(

@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from crazyflow_envs import draws
 from sim.structs import pytree_dataclass
 
 ACTIVATIONS: dict[str, Callable[[jax.Array], jax.Array]] = {
@@ -36,7 +37,7 @@ CHECKPOINT_FORMAT = "crazyflow_envs.jax_policy/1"
 
 
 class MLP(nn.Module):
-    """Fully connected network with orthogonal init (SB3's gains: sqrt(2) hidden, `out_scale` last)."""
+    """Fully connected network, orthogonal init (`draws.orthogonal`, SB3's gains: sqrt(2) hidden, `out_scale` last)."""
 
     hidden: Sequence[int]
     out_size: int
@@ -48,8 +49,8 @@ class MLP(nn.Module):
         """(..., in) -> (..., out_size)."""
         act = ACTIVATIONS[self.activation]
         for n in self.hidden:
-            x = act(nn.Dense(n, kernel_init=nn.initializers.orthogonal(np.sqrt(2.0)))(x))
-        return nn.Dense(self.out_size, kernel_init=nn.initializers.orthogonal(self.out_scale))(x)
+            x = act(nn.Dense(n, kernel_init=draws.orthogonal(np.sqrt(2.0)))(x))
+        return nn.Dense(self.out_size, kernel_init=draws.orthogonal(self.out_scale))(x)
 
 
 @pytree_dataclass

@@ -10,7 +10,7 @@ same: the first episode of each of `n_episodes` envs seeded with `seed`, and the
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import dataclasses
 from typing import Any
 
 import gymnasium
@@ -22,13 +22,32 @@ from crazyflow_envs import core
 from crazyflow_envs.policies import flatten_obs
 
 
+@dataclasses.dataclass(frozen=True)
+class DeviceEvaluator:
+    """`evaluator(actor_params, obs_stats) -> {success_rate, mean_return, mean_length, episodes}`."""
+
+    run: Any  # jitted (actor_params, obs_stats) -> (success rate, mean return, mean length)
+    n_episodes: int
+
+    def compile(self, actor_params: Any, stats: RunningStats) -> None:  # noqa: ANN401
+        """Compile the loop for parameters shaped like these (arrays or `jax.ShapeDtypeStruct`s) without running it."""
+        self.run.trace(actor_params, stats).lower().compile()
+
+    def __call__(self, actor_params: Any, stats: RunningStats) -> dict[str, float]:  # noqa: ANN401
+        """Run the episodes with the deterministic policy of these parameters."""
+        success, ret, length = jax.device_get(self.run(actor_params, stats))
+        return {"success_rate": float(success), "mean_return": float(ret), "mean_length": float(length),
+                "episodes": int(self.n_episodes)}  # fmt: skip
+
+
 def make_device_evaluator(
     spec: PolicySpec, env_id: str, n_episodes: int, seed: int, env_kwargs: dict[str, Any] | None = None
-) -> Callable[[Any, RunningStats], dict[str, float]]:
-    """`evaluate(actor_params, obs_stats) -> {success_rate, mean_return, mean_length, episodes}`.
+) -> DeviceEvaluator:
+    """The evaluator of `spec`'s policy on `n_episodes` envs of `env_id` seeded with `seed`.
 
     The env is built and reset once; every call starts from that same reset state, so repeated
-    evaluations of one run see the same episodes. The loop is compiled on the first call.
+    evaluations of one run see the same episodes. The loop is compiled on the first call, or
+    ahead of it by `DeviceEvaluator.compile`.
     """
     env = gymnasium.make_vec(env_id, num_envs=n_episodes, autoreset_mode="SameStep", **(env_kwargs or {})).unwrapped
     env.reset(seed=seed)
@@ -36,6 +55,8 @@ def make_device_evaluator(
     cap = cfg.max_episode_steps + 1
     zeros = jnp.zeros(n_episodes)
 
+    # The start state and the default sim are constants of the program: passed as arguments
+    # instead, the loop took 1.15x as long to compile (BENCHMARKS.md, "Tenth session").
     @jax.jit
     def run(actor_params: Any, stats: RunningStats) -> tuple[jax.Array, jax.Array, jax.Array]:  # noqa: ANN401
         def step(carry: tuple) -> tuple:
@@ -58,9 +79,4 @@ def make_device_evaluator(
         _, _, _, _, success, returns, lengths = jax.lax.while_loop(running, step, init)
         return success.mean(), returns.mean(), lengths.mean()
 
-    def evaluate(actor_params: Any, stats: RunningStats) -> dict[str, float]:  # noqa: ANN401
-        success, ret, length = jax.device_get(run(actor_params, stats))
-        return {"success_rate": float(success), "mean_return": float(ret), "mean_length": float(length),
-                "episodes": int(n_episodes)}  # fmt: skip
-
-    return evaluate
+    return DeviceEvaluator(run, n_episodes)

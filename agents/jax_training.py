@@ -93,7 +93,7 @@ class _Run:
             self._evaluator = make_device_evaluator(
                 self.spec, s.env.id, s.eval_episodes, s.seed + EVAL_SEED_OFFSET, s.env.kwargs
             )
-            self._evaluator(*self.learner.actor_params(state))
+            self._evaluator.compile(*self.learner.actor_params(state))
         except Exception as e:  # re-raised by the first evaluation, where it can be reported
             self._warmup_error = e
 

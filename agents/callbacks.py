@@ -11,7 +11,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from agents import interrupt
 from agents.checkpoint import BEST_MODEL, best_vecnormalize_path, evaluation_score, sb3_policy
-from agents.evaluate import evaluate_policy
+from agents.evaluate import make_eval_env, run_episodes
 from agents.progress import Progress
 
 #: Evaluation envs are seeded far from the training seed so that no evaluation episode was trained on.
@@ -23,7 +23,8 @@ class EvalSuccessCallback(BaseCallback):
 
     The model (and its observation statistics) of the best evaluation so far is saved as
     `best_model.zip` (`best_vecnormalize.pkl`) next to the history file: late training can make a
-    policy worse, and the final `model.zip` is then not the one to keep.
+    policy worse, and the final `model.zip` is then not the one to keep. The evaluations share one
+    env, built at the first; `close()` releases it.
 
     Args:
         env_id: env to evaluate on.
@@ -52,10 +53,19 @@ class EvalSuccessCallback(BaseCallback):
         self._wall_offset = self.history[-1]["wall_s"] if self.history else 0.0
         self._last_eval = self.history[-1]["env_steps"] if self.history else 0
         self.reached = False
+        self._env: Any = None
 
     def run_evaluation(self, policy: Any) -> dict[str, Any]:  # noqa: ANN401
         """Success rate, mean return and task metrics of `policy` on the held-out seed."""
-        return evaluate_policy(policy, self.env_id, self.n_episodes, self.eval_seed, self.env_kwargs)
+        if self._env is None:
+            self._env = make_eval_env(self.env_id, self.n_episodes, self.env_kwargs)
+        return run_episodes(policy, self._env, self.eval_seed)
+
+    def close(self) -> None:
+        """Close the evaluations' env (a later evaluation builds a new one)."""
+        if self._env is not None:
+            self._env.close()
+            self._env = None
 
     def evaluate(self) -> dict[str, Any]:
         """Run one evaluation now, append it to the history and keep the model if it is the best."""

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from agents.checkpoint import Policy, load_run_policy
-from agents.vec_env import make_sb3_vec_env
+from agents.vec_env import SB3VecEnv, make_sb3_vec_env
 
 
 def evaluate_policy(
@@ -27,8 +27,27 @@ def evaluate_policy(
         max_steps: step cap (default: the env's episode length + 1).
 
     """
-    env = make_sb3_vec_env(env_id, n_episodes, seed=seed, **(env_kwargs or {}))
+    env = make_eval_env(env_id, n_episodes, env_kwargs)
+    try:
+        return run_episodes(policy, env, seed, max_steps)
+    finally:
+        env.close()
+
+
+def make_eval_env(env_id: str, n_episodes: int, env_kwargs: dict[str, Any] | None = None) -> SB3VecEnv:
+    """The env `evaluate_policy` runs `n_episodes` episodes in; `run_episodes` can reuse it for each evaluation."""
+    return make_sb3_vec_env(env_id, n_episodes, **(env_kwargs or {}))
+
+
+def run_episodes(policy: Policy, env: SB3VecEnv, seed: int, max_steps: int | None = None) -> dict[str, float]:
+    """`evaluate_policy` in a given env: every world reset with `seed`, one episode each.
+
+    The reset with `seed` sets every world's state, so an env reused from one evaluation to the
+    next gives what a new one would; reusing it saves building the env and tracing its first step.
+    """
+    n_episodes = env.num_envs
     cap = max_steps or env.env.cfg.max_episode_steps + 1
+    env.seed(seed)
     obs = env.reset()
     returns, lengths = np.zeros(n_episodes), np.zeros(n_episodes, int)
     finished, success = np.zeros(n_episodes, bool), np.zeros(n_episodes, bool)
@@ -42,7 +61,6 @@ def evaluate_policy(
         finished |= dones
         if finished.all():
             break
-    env.close()
     return {
         "success_rate": float(success.mean()),
         "mean_return": float(returns.mean()),

@@ -17,11 +17,15 @@ EVAL_RECORDING = "eval.rrd"
 
 
 def record_evaluation(settings: TrainSettings, run_dir: Path, n_worlds: int = 4) -> Path | None:
-    """Record one episode of the run's final policy in `n_worlds` worlds, seeded like the evaluations.
+    """Record the first episode of `n_worlds` worlds of the run's final policy: those of an evaluation.
 
-    The final `model.zip` is used when it exists, else the latest checkpoint. The rollout stops once
-    every world has finished its first episode. Without rerun-sdk, or with `RERUN=off`, it warns
-    and returns None instead of failing the (finished) training run.
+    The rollout runs in an env built like the held-out evaluations' (`eval_episodes` worlds,
+    SameStep autoreset, their seed) and records its first `n_worlds` worlds (all when there are
+    fewer), so it shows the evaluation's first episodes, and in the training process it reuses the
+    programs the evaluations compiled instead of compiling an env of another shape (BENCHMARKS.md,
+    "Tenth session"). The final `model.zip` is used when it exists, else the latest checkpoint. The
+    rollout stops once every recorded world has finished its first episode. Without rerun-sdk, or
+    with `RERUN=off`, it warns and returns None instead of failing the (finished) training run.
 
     Returns:
         The path of the recording, or None when nothing was recorded.
@@ -39,12 +43,14 @@ def record_evaluation(settings: TrainSettings, run_dir: Path, n_worlds: int = 4)
     run_dir = Path(run_dir)
     final = run_dir / "model.zip"
     policy, _ = load_run_policy(str(run_dir), str(final) if final.exists() else None)
-    env = gymnasium.make_vec(settings.env.id, num_envs=n_worlds, **settings.env.kwargs)
+    env = gymnasium.make_vec(
+        settings.env.id, num_envs=settings.eval_episodes, autoreset_mode="SameStep", **settings.env.kwargs
+    )  # as `agents.evaluate.evaluate_policy` builds it
     path = run_dir / EVAL_RECORDING
     try:
         record_rollout(
             env, make_policy(policy, env.unwrapped), path, steps=env.unwrapped.cfg.max_episode_steps + 1,
-            worlds=range(n_worlds), seed=settings.seed + EVAL_SEED_OFFSET, until_all_done=True,
+            worlds=range(min(n_worlds, env.num_envs)), seed=settings.seed + EVAL_SEED_OFFSET, until_all_done=True,
             application_id=f"crazyflow_envs_{run_dir.name}",  # rerun ids are entry names: no "/"
         )  # fmt: skip
     except RuntimeError as e:  # rerun disabled by RERUN=off

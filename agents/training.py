@@ -135,6 +135,7 @@ def train_sb3(settings: TrainSettings, run_dir: Path) -> dict[str, Any]:
             checkpoints.save_now()  # what the next `resume=` continues from
             model.logger.close()
             env.close()
+            evaluator.close()
             interrupt.check(model.num_timesteps)
     if not evaluator.history or evaluator.history[-1]["env_steps"] != model.num_timesteps:
         evaluator.evaluate()
@@ -144,6 +145,7 @@ def train_sb3(settings: TrainSettings, run_dir: Path) -> dict[str, Any]:
     if isinstance(env, VecNormalize):
         env.save(str(run_dir / "vecnormalize.pkl"))
     env.close()
+    evaluator.close()
 
     final = evaluator.history[-1]
     summary = {

@@ -337,7 +337,9 @@ def run_dir(tmp_path_factory):
 
 
 def test_record_evaluation_writes_eval_rrd(run_dir):
+    from agents.callbacks import EVAL_SEED_OFFSET
     from agents.config import EnvSettings, TrainSettings
+    from agents.evaluate import make_eval_env
     from agents.recording import record_evaluation
 
     settings = TrainSettings(env=EnvSettings(id="DroneReachPos-v0", num_envs=2, kwargs={"max_episode_time": 0.2}))
@@ -346,8 +348,18 @@ def test_record_evaluation_writes_eval_rrd(run_dir):
     data = read_rrd(path)
     for w in range(4):
         events = [t[0] for t in data[path_of(recorder.EVENTS, w=w)]["TextLog:text"]]
-        assert events[0] == "episode 0 starts" and events[-1].startswith("episode 0 ends after 10 steps")
+        # SameStep autoreset, as in the evaluations: the step that ends episode 0 starts episode 1.
+        assert events[0] == "episode 0 starts" and events[-2].startswith("episode 0 ends after 10 steps")
+        assert events[-1] == "episode 1 starts"
         assert data[path_of(recorder.DRONE, w=w, d=0)]["step"] == list(range(11))  # stops after one episode
+    # The recorded worlds are the held-out evaluation's first episodes: same env shape, same seed.
+    evaluation = make_eval_env(settings.env.id, settings.eval_episodes, settings.env.kwargs)
+    evaluation.seed(settings.seed + EVAL_SEED_OFFSET)
+    evaluation.reset()
+    start = np.asarray(evaluation.env.sim.data.states.pos)[:4, 0]
+    evaluation.close()
+    recorded = [data[path_of(recorder.DRONE, w=w, d=0)]["Transform3D:translation"][0][0] for w in range(4)]
+    np.testing.assert_allclose(recorded, start, atol=1e-6)
 
 
 def test_cli_trained_policy(run_dir, tmp_path):

@@ -8,6 +8,7 @@ and one line saying how to resume; `resume=RUN` continues RUN in place.
 
 from __future__ import annotations
 
+import atexit
 import logging
 import os
 import secrets
@@ -107,6 +108,23 @@ def main(cfg: DictConfig) -> float:
         sys.exit(2)
 
 
+def _exit_without_teardown() -> None:
+    """At exit after a finished run, the last handler: skip the interpreter's teardown of the modules.
+
+    Everything is written by then (the run's files are closed, rerun flushed, threads joined, every
+    other exit handler ran), and tearing down torch, SB3 and JAX took ~2 s of the default run's
+    ~30 s on the 2-core CPU (BENCHMARKS.md, "Tenth session"). Any other exit keeps the teardown.
+    """
+    if _finished:
+        logging.shutdown()  # the one handler registered before this one (at `import logging`)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(0)
+
+
+_finished = False
+
+
 def one_line(e: BaseException) -> str:
     """An exception (and, for Hydra's, its cause) as one line."""
     parts: list[str] = []
@@ -129,6 +147,7 @@ if __name__ == "__main__":
     # later, in `_train`, so a Ctrl-C while they load is already handled.
     interrupt.install()
     configure_compilation_cache()  # before JAX is imported
+    atexit.register(_exit_without_teardown)  # before JAX, torch and rerun register theirs: runs after them
     full_errors = bool(os.environ.get("HYDRA_FULL_ERROR"))
     os.environ["HYDRA_FULL_ERROR"] = "1"  # Hydra raises its errors (below: one line) instead of printing them
     try:
@@ -138,3 +157,4 @@ if __name__ == "__main__":
             raise
         print(f"error: {one_line(e)}", file=sys.stderr)
         sys.exit(2)
+    _finished = True

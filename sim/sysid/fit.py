@@ -4,9 +4,11 @@ The log is cut into short windows. Each window's rollout starts from the logged 
 cannot grow over the whole flight (multiple shooting): the loss is a sum of short, well
 conditioned pieces, all rolled out in one batched call of the sim's step (one world per window).
 The position and attitude a window starts from (and is pinned to through a warm-up) are the log
-smoothed by a centred local polynomial fit (`smooth_states`): the sensor noise on one sample
-would otherwise enter the whole window's prediction and bias the fit (the errors-in-variables
-bias of a regression on noisy inputs). The scored samples are compared with the raw log.
+smoothed by a centred local polynomial fit (`smooth_states`), and so is the velocity for the
+models whose thrust lags its command: the sensor noise on one sample would otherwise enter the
+whole window's prediction and bias the fit (the errors-in-variables bias of a regression on noisy
+inputs; a noisy start velocity makes more drag look right, since drag damps its error).
+The scored samples are compared with the raw log.
 Models with a state the log does not hold (rotor speeds, the so_rpy_rotor* thrust lag) run a
 warm-up first: the body state is pinned to the log sample by sample while that hidden state
 follows the logged commands, so it has forgotten its guess when the scored part begins.
@@ -86,7 +88,7 @@ class FitConfig:
     horizon: float | None = None  # length of the scored part of each window [s]; None: `HORIZONS` of the model
     warmup: float = 1.5  # pinned warm-up before it, for models with rotor or thrust state [s] (10 rotor time constants)
     stride: float = 0.15  # time between window starts [s]
-    smooth: float = 0.05  # length of the centred fit that estimates the start position and attitude [s]; 0: raw
+    smooth: float = 0.05  # span of the centred fit of the start position, attitude, lagged models' velocity [s]; 0: raw
     held_out: float = 0.25  # fraction of the log, at its end, kept out of the fit for validation
     sim_freq: int = 500  # sim step rate of the model [Hz]; a multiple of the log rate
     iterations: int = 100  # Adam steps
@@ -135,10 +137,11 @@ class FitResult:
     seconds: float  # wall time of the fit, compilation included [s]
 
 
-def smooth_states(log: FlightLog, samples: int) -> tuple[np.ndarray, ...]:
-    """(pos, quat, vel, ang_vel) of `log`, positions and attitudes replaced by a local cubic fit over `samples`.
+def smooth_states(log: FlightLog, samples: int, velocity: bool = False) -> tuple[np.ndarray, ...]:
+    """(pos, quat, vel, ang_vel) of `log`, pos and quat (with `velocity`, vel too) fitted by local cubics.
 
-    A Savitzky-Golay filter, centred but within `samples` // 2 of the log's ends. Its value at the
+    A Savitzky-Golay filter over `samples` samples, centred but within `samples` // 2 of the log's
+    ends. Its value at the
     centre is that of the centred quadratic fit: exact for cubics and for a step of the second
     derivative at the centre, while white noise shrinks by sqrt(3 (3 m^2 + 3 m - 1) / ((2 m - 1)
     (2 m + 1) (2 m + 3))), m = (samples - 1) / 2: to 0.70 for 5 samples, 0.45 for 11. Steps of
@@ -147,8 +150,12 @@ def smooth_states(log: FlightLog, samples: int) -> tuple[np.ndarray, ...]:
     pitch gains 1.3 %, over 0.05 s 0.004 % (docs/simulator/sysid.md). Velocities and body
     rates have a kink (a step of their derivative) at each command change, and a centred fit
     rounds a kink off even at the centre: smoothed body rates (0.1 s) moved so_rpy's roll and
-    pitch gains 5 %, so they stay raw. The quaternions are first made sign-continuous (q and -q
-    are one attitude), then fitted per component and renormalised. `samples` < 5 keeps the log
+    pitch gains 5 %, so they stay raw. The velocity has no kink where the thrust lags its
+    command (rotor speeds, the so_rpy_rotor* thrust lag: the acceleration is continuous), and
+    with `velocity` it is smoothed too: raw, its 1 cm/s noise biased so_rpy_rotor_drag's drag
+    2.2 % high (y) and first_principles' 1.6 % (z); smoothed, 1.3 % and 0.6 % (seed 1, 60 s).
+    The quaternions are first made sign-continuous (q and -q are one attitude), then fitted
+    per component and renormalised. `samples` < 5 keeps the log
     as it is; an even number is rounded up.
     """
     from scipy.signal import savgol_filter
@@ -161,11 +168,13 @@ def smooth_states(log: FlightLog, samples: int) -> tuple[np.ndarray, ...]:
     flips = np.sign(np.sum(log.quat[1:] * log.quat[:-1], axis=-1))
     signs = np.cumprod(np.concatenate([[1.0], np.where(flips < 0, -1.0, 1.0)]))
     pos, quat = (savgol_filter(a, samples, 3, axis=0) for a in (log.pos, log.quat * signs[:, None]))
-    return pos, quat / np.linalg.norm(quat, axis=-1, keepdims=True), log.vel, log.ang_vel
+    vel = savgol_filter(log.vel, samples, 3, axis=0) if velocity else log.vel
+    return pos, quat / np.linalg.norm(quat, axis=-1, keepdims=True), vel, log.ang_vel
 
 
 def make_windows(
     log: FlightLog, start: int, stop: int, warmup: int, horizon: int, stride: int, smooth: int = 0,
+    smooth_vel: bool = False,
 ) -> Windows:  # fmt: skip
     """Windows whose scored part starts in samples [start, stop) and ends before `stop`.
 
@@ -187,7 +196,7 @@ def make_windows(
     pinned = idx[:, : warmup + 1]
     return Windows(
         pos=take(log.pos, idx), quat=take(log.quat, idx), vel=take(log.vel, idx), ang_vel=take(log.ang_vel, idx),
-        cmd=take(log.cmd, idx[:, :-1]), start=tuple(take(a, pinned) for a in smooth_states(log, smooth)),
+        cmd=take(log.cmd, idx[:, :-1]), start=tuple(take(a, pinned) for a in smooth_states(log, smooth, smooth_vel)),
         warmup=warmup, horizon=horizon,
     )  # fmt: skip
 
@@ -292,8 +301,8 @@ def fit(log: FlightLog, start: DroneFile, config: FitConfig | None = None, verbo
     horizon, stride = max(1, round(horizon_s * log.rate)), max(1, round(cfg.stride * log.rate))
     split = round(len(log) * (1.0 - cfg.held_out))
     smooth = round(cfg.smooth * log.rate)
-    train = make_windows(log, 0, split, warmup, horizon, stride, smooth)
-    test = make_windows(log, split, len(log), warmup, horizon, stride, smooth)
+    train = make_windows(log, 0, split, warmup, horizon, stride, smooth, has_hidden)
+    test = make_windows(log, split, len(log), warmup, horizon, stride, smooth, has_hidden)
 
     base = params_from_table(start.table, 1, 1)
     f32 = base.mass.dtype

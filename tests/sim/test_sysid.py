@@ -179,6 +179,13 @@ def test_start_states_are_smoothed_without_bias_and_across_quaternion_sign_flips
     err = 2.0 * np.arccos(np.clip(np.abs(np.sum(s_quat * quat, -1)), 0.0, 1.0))
     assert np.sqrt(np.mean(err**2)) < 0.55 * 0.003
     assert smooth_states(noisy, 4)[1] is noisy.quat  # no smoothing: the raw samples
+
+    # Velocities stay raw unless asked (so_rpy's have kinks), and are fitted like positions when asked.
+    vel = np.stack([t, t**2, t**3], axis=-1)
+    noisy_vel = make_log(time=t, pos=pos, quat=quat, vel=vel + rng.normal(0.0, 0.01, (n, 3)), cmd=np.ones((n, 4)))
+    assert smooth_states(noisy_vel, 11)[2] is noisy_vel.vel
+    s_vel = smooth_states(noisy_vel, 11, velocity=True)[2]
+    assert np.sqrt(np.mean((s_vel - vel) ** 2)) < 0.55 * 0.01
     with pytest.raises(ValueError, match="smooth"):
         smooth_states(noisy, n + 1)
 
@@ -229,6 +236,17 @@ def test_so_rpy_fit_recovers_parameters_within_2_percent_from_a_noisy_log():
     assert max(recovery_errors(truth, result.fitted).values()) < 0.02  # 1.7 % (yaw): docs/simulator/sysid.md
     te0, te1 = result.held_out_error
     assert te1.att < te0.att / 5
+
+
+@pytest.mark.slow
+def test_so_rpy_rotor_drag_fit_recovers_drag_lag_and_attitude_within_2_percent():
+    """The run of docs/simulator/sysid.md's table: 60 s of the full plan, every key within 2 % (1.4 %)."""
+    start = shipped_drone("cf2x_L250", "so_rpy_rotor_drag")
+    truth = perturb(start, seed=1)
+    result = fit(fly(truth, duration=60.0, log_freq=100, seed=2), start)
+    assert max(recovery_errors(truth, result.fitted).values()) < 0.02
+    te0, te1 = result.held_out_error
+    assert te1.pos_final < te0.pos_final / 4
 
 
 @pytest.mark.slow

@@ -141,9 +141,8 @@ def smooth_states(log: FlightLog, samples: int, velocity: bool = False) -> tuple
     """(pos, quat, vel, ang_vel) of `log`, pos and quat (with `velocity`, vel too) fitted by local cubics.
 
     A Savitzky-Golay filter over `samples` samples, centred but within `samples` // 2 of the log's
-    ends. Its value at the
-    centre is that of the centred quadratic fit: exact for cubics and for a step of the second
-    derivative at the centre, while white noise shrinks by sqrt(3 (3 m^2 + 3 m - 1) / ((2 m - 1)
+    ends. Its value at the centre is that of the centred quadratic fit: exact for cubics and for
+    a step of the second derivative at the centre, while white noise shrinks by sqrt(3 (3 m^2 + 3 m - 1) / ((2 m - 1)
     (2 m + 1) (2 m + 3))), m = (samples - 1) / 2: to 0.70 for 5 samples, 0.45 for 11. Steps of
     the second derivative off the centre (a setpoint kick inside the span) bias it, more the
     longer the span: on so_rpy's noise-free 8 s log the attitude fitted over 0.1 s moved the

@@ -6,8 +6,6 @@ import warnings
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import gymnasium
-
 from agents.callbacks import EVAL_SEED_OFFSET
 
 if TYPE_CHECKING:
@@ -32,6 +30,7 @@ def record_evaluation(settings: TrainSettings, run_dir: Path, n_worlds: int = 4)
 
     """
     from agents.checkpoint import load_run_policy
+    from agents.evaluate import make_eval_env
     from crazyflow_envs.policies import make_policy
     from crazyflow_envs.record import import_rerun, record_rollout
 
@@ -43,9 +42,7 @@ def record_evaluation(settings: TrainSettings, run_dir: Path, n_worlds: int = 4)
     run_dir = Path(run_dir)
     final = run_dir / "model.zip"
     policy, _ = load_run_policy(str(run_dir), str(final) if final.exists() else None)
-    env = gymnasium.make_vec(
-        settings.env.id, num_envs=settings.eval_episodes, autoreset_mode="SameStep", **settings.env.kwargs
-    )  # as `agents.evaluate.evaluate_policy` builds it
+    env = make_eval_env(settings.env.id, settings.eval_episodes, settings.env.kwargs).env  # its Gymnasium vector env
     path = run_dir / EVAL_RECORDING
     try:
         record_rollout(

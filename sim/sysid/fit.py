@@ -141,21 +141,20 @@ def smooth_states(log: FlightLog, samples: int, velocity: bool = False) -> tuple
     """(pos, quat, vel, ang_vel) of `log`, pos and quat (with `velocity`, vel too) fitted by local cubics.
 
     A Savitzky-Golay filter over `samples` samples, centred but within `samples` // 2 of the log's
-    ends. Its value at the centre is that of the centred quadratic fit: exact for cubics and for
-    a step of the second derivative at the centre, while white noise shrinks by sqrt(3 (3 m^2 + 3 m - 1) / ((2 m - 1)
-    (2 m + 1) (2 m + 3))), m = (samples - 1) / 2: to 0.70 for 5 samples, 0.45 for 11. Steps of
-    the second derivative off the centre (a setpoint kick inside the span) bias it, more the
-    longer the span: on so_rpy's noise-free 8 s log the attitude fitted over 0.1 s moved the
-    pitch gains 1.3 %, over 0.05 s 0.004 % (docs/simulator/sysid.md). Velocities and body
-    rates have a kink (a step of their derivative) at each command change, and a centred fit
-    rounds a kink off even at the centre: smoothed body rates (0.1 s) moved so_rpy's roll and
-    pitch gains 5 %, so they stay raw. The velocity has no kink where the thrust lags its
-    command (rotor speeds, the so_rpy_rotor* thrust lag: the acceleration is continuous), and
-    with `velocity` it is smoothed too: raw, its 1 cm/s noise biased so_rpy_rotor_drag's drag
-    2.2 % high (y) and first_principles' 1.6 % (z); smoothed, 1.3 % and 0.6 % (seed 1, 60 s).
-    The quaternions are first made sign-continuous (q and -q are one attitude), then fitted
-    per component and renormalised. `samples` < 5 keeps the log
-    as it is; an even number is rounded up.
+    ends. Its value at the centre is that of the centred quadratic fit: exact for cubics and for a
+    step of the second derivative at the centre, while white noise shrinks by sqrt(3 (3 m^2 + 3 m -
+    1) / ((2 m - 1) (2 m + 1) (2 m + 3))), m = (samples - 1) / 2: to 0.70 for 5 samples, 0.45 for
+    11. Steps of the second derivative off the centre (a setpoint kick inside the span) bias it,
+    more the longer the span: on so_rpy's noise-free 8 s log the attitude fitted over 0.1 s moved
+    the pitch gains 1.3 %, over 0.05 s 0.004 % (docs/simulator/sysid.md). Velocities and body rates
+    have a kink (a step of their derivative) at each command change, and a centred fit rounds a kink
+    off even at the centre: smoothed body rates (0.1 s) moved so_rpy's roll and pitch gains 5 %, so
+    they stay raw. The velocity has no kink where the thrust lags its command (rotor speeds, the
+    so_rpy_rotor* thrust lag: the acceleration is continuous), and with `velocity` it is smoothed
+    too: raw, its 1 cm/s noise biased so_rpy_rotor_drag's drag 2.2 % high (y) and first_principles'
+    1.6 % (z); smoothed, 1.3 % and 0.6 % (seed 1, 60 s). The quaternions are first made
+    sign-continuous (q and -q are one attitude), then fitted per component and renormalised.
+    `samples` < 5 keeps the log as it is; an even number is rounded up.
     """
     from scipy.signal import savgol_filter
 

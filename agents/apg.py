@@ -13,12 +13,14 @@ the air.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import optax
 
+from agents.device_eval import Rollout, policy_rollout
 from agents.jax_policy import PolicySpec, RunningStats, init_stats, normalize, update_stats
 from crazyflow_envs import core, draws
 from crazyflow_envs.policies import flatten_obs
@@ -153,6 +155,10 @@ class APG:
             "train_success": jnp.sum(data["success"]) / jnp.maximum(n_ended, 1),
         }
         return APGState(params, opt_state, stats, env, key), metrics
+
+    def programs(self) -> tuple[Callable, Rollout]:
+        """(iteration, evaluation rollout) as the trainer runs them: the jitted iteration, the policy's own rollout."""
+        return jax.jit(self.iteration), policy_rollout(self._spec(), self.actor_params, self.env_cfg)
 
     def actor_params(self, state: APGState) -> tuple[Any, RunningStats]:
         """(actor parameters, observation statistics) for the deterministic policy."""

@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from agents.checkpoint import Policy, load_run_policy
+from agents.episodes import FirstEpisodes
 from agents.vec_env import SB3VecEnv, make_sb3_vec_env
 
 
@@ -45,28 +46,19 @@ def run_episodes(policy: Policy, env: SB3VecEnv, seed: int, max_steps: int | Non
     The reset with `seed` sets every world's state, so an env reused from one evaluation to the
     next gives what a new one would; reusing it saves building the env and tracing its first step.
     """
-    n_episodes = env.num_envs
+    episodes = FirstEpisodes(env.num_envs)
     cap = max_steps or env.env.cfg.max_episode_steps + 1
     env.seed(seed)
     obs = env.reset()
-    returns, lengths = np.zeros(n_episodes), np.zeros(n_episodes, int)
-    finished, success = np.zeros(n_episodes, bool), np.zeros(n_episodes, bool)
     for _ in range(cap):
         obs, reward, dones, infos = env.step(policy(obs))
-        returns += np.where(finished, 0.0, reward)
-        lengths += ~finished
-        new = dones & ~finished
-        for i in np.flatnonzero(new):
+        success = np.zeros(env.num_envs, bool)
+        for i in np.flatnonzero(dones & ~episodes.finished):  # the infos of episodes that count, only
             success[i] = infos[i]["is_success"]
-        finished |= dones
-        if finished.all():
+        episodes.add(reward, dones, success)
+        if episodes.done:
             break
-    return {
-        "success_rate": float(success.mean()),
-        "mean_return": float(returns.mean()),
-        "mean_length": float(lengths.mean()),
-        "episodes": int(n_episodes),
-    }
+    return episodes.result()
 
 
 def main(argv: list[str]) -> int:

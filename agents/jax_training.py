@@ -1,8 +1,9 @@
 """Train the JAX-native agents (`agent=ppo_jax`, `agent=apg`) into a run folder laid out like the SB3 one.
 
-The learner's `iteration` is one jitted function (rollout or differentiable segment plus update);
-Python only loops over iterations to show progress, evaluate on held-out seeds through
-`agents.evaluate.evaluate_policy` (the same evaluation as the SB3 path) and write checkpoints.
+The learner's `programs()` give its iteration (jitted: the rollout and the update for PPO, one
+differentiable segment plus update for APG) and the rollout its evaluation runs on the device
+(`agents.device_eval`, the same episodes as the SB3 path's `agents.evaluate.evaluate_policy`);
+Python only loops over iterations to show progress, evaluate on held-out seeds and write checkpoints.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from agents import interrupt
 from agents.apg import APGConfig, make_apg
 from agents.checkpoint import BEST_MODEL, CHECKPOINT_PREFIX, evaluation_score
 from agents.config import TrainSettings
-from agents.device_eval import make_device_evaluator
+from agents.device_eval import Rollout, make_device_evaluator
 from agents.jax_policy import load_learner_state, read_policy, save_policy
 from agents.plots import plot_learning_curve
 from agents.ppo_jax import PPOConfig, make_ppo
@@ -71,9 +72,9 @@ class _Run:
 
     def __init__(
         self, settings: TrainSettings, run_dir: Path, learner: Any, obs_dim: int, state: Any,  # noqa: ANN401
-        history: list[dict[str, Any]],
+        history: list[dict[str, Any]], rollout: Rollout,
     ) -> None:  # fmt: skip
-        self.settings, self.run_dir, self.learner = settings, run_dir, learner
+        self.settings, self.run_dir, self.learner, self.rollout = settings, run_dir, learner, rollout
         self.spec = learner.spec(obs_dim)
         self.history = list(history)  # a resumed run continues its evaluation history
         self._wall_offset = history[-1]["wall_s"] if history else 0.0
@@ -81,8 +82,8 @@ class _Run:
         self.eval_s = 0.0  # time spent evaluating, waiting for the warm-up included
         self._evaluator: Any = None
         self._warmup_error: Exception | None = None
-        # Build and compile the on-device evaluation in the background while the learner compiles:
-        # XLA releases the GIL, so on a multi-core machine the first evaluation no longer waits.
+        # Build the evaluation env (and compile its rollout, unless training compiles that one) in
+        # the background while the learner compiles: XLA releases the GIL.
         self._warmup = threading.Thread(target=self._warm_up_evaluation, args=(state,), daemon=True)
         self._warmup.start()
         self.tb = ScalarWriter(run_dir / "tb" / RUN_LOG)
@@ -91,9 +92,9 @@ class _Run:
         s = self.settings
         try:
             self._evaluator = make_device_evaluator(
-                self.spec, s.env.id, s.eval_episodes, s.seed + EVAL_SEED_OFFSET, s.env.kwargs
+                self.rollout, self.spec.obs_keys, s.env.id, s.eval_episodes, s.seed + EVAL_SEED_OFFSET, s.env.kwargs
             )
-            self._evaluator.compile(*self.learner.actor_params(state))
+            self._evaluator.compile(state)
         except Exception as e:  # re-raised by the first evaluation, where it can be reported
             self._warmup_error = e
 
@@ -103,7 +104,7 @@ class _Run:
         self._warmup.join()
         if self._warmup_error is not None:
             raise self._warmup_error
-        result = self._evaluator(*self.learner.actor_params(state))
+        result = self._evaluator(state)
         entry = result | {"env_steps": int(env_steps), "wall_s": self._wall_offset + time.perf_counter() - self.t0}
         best = max((evaluation_score(e) for e in self.history), default=None)
         self.history.append(entry)
@@ -187,8 +188,8 @@ def train_jax(settings: TrainSettings, run_dir: Path) -> dict[str, Any]:
     if previous is not None and (previous / "evaluations.json").exists():
         history = [h for h in json.loads((previous / "evaluations.json").read_text()) if h["env_steps"] <= steps]
     obs_dim = int(sum(s.shape[0] for s in env.single_observation_space.spaces.values()))
-    run = _Run(settings, run_dir, learner, obs_dim, state, history)
-    iteration = jax.jit(learner.iteration)
+    iteration, rollout = learner.programs()
+    run = _Run(settings, run_dir, learner, obs_dim, state, history, rollout)
     default_sim = env.sim.default_data
     per_iter, start_steps = learner.steps_per_iteration, steps
     bar = Progress(settings.agent.total_timesteps, steps, settings.agent.name)

@@ -1,4 +1,4 @@
-"""PPO in pure JAX: rollout (`lax.scan` over `core.step`), GAE and minibatch updates in one jitted function.
+"""PPO in pure JAX: rollout (`lax.scan` over `core.step`), then GAE and minibatch updates, each one jitted program.
 
 The recipe follows SB3's PPO with VecNormalize so that the two paths are comparable: a Gaussian
 policy with a state-independent log std, separate actor and critic MLPs, time-limit bootstrapping
@@ -9,12 +9,15 @@ statistics and reward scaling by the running std of the discounted return.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 
+from agents.device_eval import Rollout
 from agents.jax_policy import MLP, PolicySpec, RunningStats, init_stats, normalize, update_stats
 from crazyflow_envs import core, draws
 from crazyflow_envs.policies import flatten_obs
@@ -132,16 +135,21 @@ class PPO:
     def _value(self, params: Any, obs_n: jax.Array) -> jax.Array:
         return self._nets()[1].apply(params["critic"], obs_n)[..., 0]
 
-    def _rollout_step(self, state: PPOState, default_sim: SimData) -> tuple[PPOState, dict[str, jax.Array]]:
+    def _rollout_step(
+        self, state: PPOState, default_sim: SimData, learn: jax.Array
+    ) -> tuple[PPOState, dict[str, jax.Array]]:
         c, actor = self.cfg, self._nets()[0]
         obs_n = self._norm(state.obs_stats, state.obs)
         key, k_act = jax.random.split(state.key)
         mean = actor.apply(state.params["actor"], obs_n)
         std = jnp.exp(state.params["log_std"])
-        action = mean + std * draws.normal(k_act, mean.shape)
+        action = mean + jnp.where(learn, std * draws.normal(k_act, mean.shape), 0.0)
         env, (obs_d, reward, terminated, truncated, info) = core.step(self.env_cfg, state.env, default_sim, action)
         obs = flatten_obs(obs_d, self.obs_keys)
-        obs_stats = update_stats(state.obs_stats, obs) if c.norm_obs else state.obs_stats
+        obs_stats = state.obs_stats
+        if c.norm_obs:
+            updated = update_stats(state.obs_stats, obs)
+            obs_stats = jax.tree.map(lambda new, old: jnp.where(learn, new, old), updated, state.obs_stats)
         ended = terminated | truncated
         ret = state.ret * c.gamma + reward
         ret_stats = update_stats(state.ret_stats, ret) if c.norm_reward else state.ret_stats
@@ -209,9 +217,17 @@ class PPO:
         )
         return state.replace(params=params, opt_state=opt_state, key=key), jax.tree.map(lambda m: m[-1, -1], metrics)
 
-    def iteration(self, state: PPOState, default_sim: SimData) -> tuple[PPOState, dict[str, jax.Array]]:
-        """Collect `n_steps` steps in every env, compute GAE and run the epochs of minibatch updates."""
-        state, batch = jax.lax.scan(lambda s, _: self._rollout_step(s, default_sim), state, length=self.cfg.n_steps)
+    def rollout(self, state: PPOState, default_sim: SimData, learn: jax.Array) -> tuple[PPOState, dict[str, jax.Array]]:
+        """`n_steps` steps in every env: (state after them, per-step batch (n_steps, W, ...)).
+
+        `learn` (a bool array) True is training: Gaussian exploration, and the observation
+        statistics follow the observations. False is the evaluation's deterministic policy (the
+        mean action), statistics fixed; the same compiled program serves both.
+        """
+        return jax.lax.scan(lambda s, _: self._rollout_step(s, default_sim, learn), state, length=self.cfg.n_steps)
+
+    def update(self, state: PPOState, batch: dict[str, jax.Array]) -> tuple[PPOState, dict[str, jax.Array]]:
+        """GAE of a rollout's batch, then the epochs of minibatch updates; (state, metrics)."""
         last_value = self._value(state.params, self._norm(state.obs_stats, state.obs))
         batch["adv"], batch["ret"] = self._gae(batch, last_value)
         train_keys = ("obs", "action", "logp", "adv", "ret")
@@ -223,6 +239,33 @@ class PPO:
             "train_success": jnp.sum(batch["success"]) / jnp.maximum(n_ended, 1),
         }
         return state, metrics
+
+    def iteration(self, state: PPOState, default_sim: SimData) -> tuple[PPOState, dict[str, jax.Array]]:
+        """Collect `n_steps` steps in every env, compute GAE and run the epochs of minibatch updates."""
+        return self.update(*self.rollout(state, default_sim, jnp.bool_(True)))
+
+    def programs(self) -> tuple[Callable, Rollout]:
+        """(iteration, evaluation rollout) as the trainer runs them, both on one jitted `rollout`.
+
+        The iteration is two programs, the rollout and the update, so that the evaluation
+        (`agents.device_eval`) runs the training's compiled rollout instead of compiling the env
+        step a second time.
+        """
+        rollout, update = jax.jit(self.rollout), jax.jit(self.update)
+        learn, deterministic = np.bool_(True), np.bool_(False)
+
+        def iteration(state: PPOState, default_sim: SimData) -> tuple[PPOState, dict[str, jax.Array]]:
+            return update(*rollout(state, default_sim, learn))
+
+        def evaluation(state: PPOState, env_state: core.EnvState, obs: jax.Array, default_sim: SimData) -> tuple:
+            # Reward scaling's running return: unused here, shaped and placed like these envs' arrays
+            # (an argument placed otherwise would make jit compile the rollout again).
+            ret = jax.device_put(np.zeros(obs.shape[0], np.float32), obs.sharding)
+            state, batch = rollout(state.replace(env=env_state, obs=obs, ret=ret), default_sim, deterministic)
+            return state.env, state.obs, {"reward": batch["raw_reward"], "ended": batch["ended"],
+                                          "success": batch["success"]}  # fmt: skip
+
+        return iteration, Rollout(evaluation, self.cfg.n_steps)
 
     def actor_params(self, state: PPOState) -> tuple[Any, RunningStats]:
         """(actor parameters, observation statistics) for the deterministic policy."""

@@ -2,7 +2,8 @@
 
 Builds the learner as `agents.jax_training.train_jax` does (the recipe config, Hydra overrides after
 `--`) and compiles its programs one after another in this process, without the persistent cache:
-the env reset, the learner init, the iteration and the device evaluation's loop. For each it prints
+the env reset, the learner init, the rollout and the update (the iteration is these two, and the
+device evaluation runs the same rollout program). For each it prints
 the seconds to trace, lower and compile (`jax.stages`; compiling also in CPU seconds of the process,
 which a busy machine inflates less), the StableHLO op count of the lowered module
 and the instruction count of the optimised HLO. Then it runs one iteration and one evaluation twice
@@ -83,22 +84,31 @@ def main() -> int:
     rows.append(row)
     state = init(key, env.state)
     default_sim = env.sim.default_data
-    row, iteration = stages("iteration", learner.iteration, state, default_sim)
+    # The trainer's two programs (`PPO.programs`): the rollout, then GAE and the updates.
+    row, rollout = stages("rollout", learner.rollout, state, default_sim, np.bool_(True))
     rows.append(row)
-    spec = learner.spec(int(sum(s.shape[0] for s in env.single_observation_space.spaces.values())))
-    run = device_eval.make_device_evaluator(
-        spec, settings.env.id, settings.eval_episodes, settings.seed + EVAL_SEED_OFFSET, settings.env.kwargs
+    after_rollout = rollout(state, default_sim, np.bool_(True))
+    row, update = stages("update", learner.update, *after_rollout)
+    rows.append(row)
+    iteration, eval_rollout = learner.programs()
+    obs_keys = tuple(env.single_observation_space.spaces)
+    evaluate = device_eval.make_device_evaluator(
+        eval_rollout,
+        obs_keys,
+        settings.env.id,
+        settings.eval_episodes,
+        settings.seed + EVAL_SEED_OFFSET,
+        settings.env.kwargs,
     )
-    actor = learner.actor_params(state)
+    state1, metrics = iteration(state, default_sim)  # compiles the trainer's rollout and update
+    jax.block_until_ready(state1)
     t0 = time.perf_counter()
-    run(*actor)
+    evaluate(state1)
     first = time.perf_counter() - t0
     t0 = time.perf_counter()
-    result = run(*actor)
+    result = evaluate(state1)
     second = time.perf_counter() - t0
-    rows.append({"program": "evaluation (first call - second)", "compile_s": first - second})
-    state1, metrics = iteration(state, default_sim)
-    jax.block_until_ready(state1)
+    rows.append({"program": "evaluation (first call - second; its rollout is training's)", "compile_s": first - second})
     t0 = time.perf_counter()
     state2, _ = iteration(state1, default_sim)
     jax.block_until_ready(state2)
@@ -107,7 +117,7 @@ def main() -> int:
         print(json.dumps(r))
     total = sum(r["trace_s"] + r["lower_s"] + r["compile_s"] for r in rows if "trace_s" in r)
     print(json.dumps({
-        "reset+init+iteration_s": total, "iteration_run_s": iter_s, "evaluation_run_s": second,
+        "reset+init+rollout+update_s": total, "iteration_run_s": iter_s, "evaluation_run_s": second,
         "state_after_1": digest(state1), "metrics_after_1": {k: float(v) for k, v in metrics.items()},
         "evaluation": result, "load_1min": os.getloadavg()[0],
     }))  # fmt: skip

@@ -28,7 +28,6 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.experimental import pallas as pl
 
 from sim import soa
 from sim.stages import StageFn
@@ -207,6 +206,8 @@ def make_fused_advance(
         return data
 
     def advance(data: SimData, n_steps: int) -> SimData:
+        from jax.experimental import pallas as pl  # here, not at the top: 0.5 s of every import, used on GPUs only
+
         leaves, treedef = jax.tree.flatten(_lane_tree(data))
         w, d = data.core.n_worlds, data.core.n_drones
         if any(leaf.dtype == jnp.bool_ or leaf.shape[:2] not in ((w, d), (w, 1)) for leaf in leaves):

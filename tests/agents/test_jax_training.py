@@ -237,8 +237,10 @@ def test_train_py_writes_the_sb3_run_layout(tmp_path, agent, extra):
     assert json.loads(proc.stdout.strip().splitlines()[-1])["episodes"] == 4
 
 
-def test_device_evaluation_matches_the_host_evaluation():
-    from agents.device_eval import make_device_evaluator
+@pytest.mark.parametrize("rollout", ["training", "policy"])
+def test_device_evaluation_matches_the_host_evaluation(rollout):
+    """Both device rollouts (PPO's training rollout, deterministic; the policy scan) replay the host's episodes."""
+    from agents.device_eval import make_device_evaluator, policy_rollout
     from agents.evaluate import evaluate_policy
     from agents.jax_policy import make_numpy_policy
 
@@ -248,14 +250,15 @@ def test_device_evaluation_matches_the_host_evaluation():
         state, _ = iteration(state, env.sim.default_data)
     spec = ppo.spec(int(sum(s.shape[0] for s in env.single_observation_space.spaces.values())))
     params = ppo.actor_params(state)
-    on_device = make_device_evaluator(spec, "DroneReachPos-v0", 32, seed=5)
+    device_rollout = ppo.programs()[1] if rollout == "training" else policy_rollout(spec, ppo.actor_params, env.cfg)
+    on_device = make_device_evaluator(device_rollout, spec.obs_keys, "DroneReachPos-v0", 32, seed=5)
     on_host = evaluate_policy(make_numpy_policy(spec, *params), "DroneReachPos-v0", 32, seed=5)
-    result = on_device(*params)
+    result = on_device(state)
     assert result["episodes"] == on_host["episodes"] == 32
     assert result["success_rate"] == on_host["success_rate"]
     assert result["mean_length"] == pytest.approx(on_host["mean_length"])
     assert result["mean_return"] == pytest.approx(on_host["mean_return"], rel=1e-4)
-    assert on_device(*params) == result  # every call replays the same episodes
+    assert on_device(state) == result  # every call replays the same episodes
 
 
 @pytest.mark.integration

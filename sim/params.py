@@ -110,15 +110,24 @@ class SimParams:
 
 
 def rpm_for_thrust(thrust_coef: jax.Array, thrust: jax.Array) -> jax.Array:
-    """Rotor speed [RPM] giving `thrust` [N] per motor: positive root of k0 + k1 W + k2 W^2 = f."""
+    """Rotor speed [RPM] giving `thrust` [N] per motor: positive root of k0 + k1 W + k2 W^2 = f.
+
+    NumPy arrays in, NumPy out (a sim's construction); JAX arrays, traced ones too, in, JAX out.
+    """
+    xp = np if isinstance(thrust_coef, np.ndarray) else jnp
     k0, k1, k2 = thrust_coef[..., 0:1], thrust_coef[..., 1:2], thrust_coef[..., 2:3]
-    disc = jnp.maximum(k1 * k1 - 4.0 * k2 * (k0 - thrust), 0.0)
-    return (-k1 + jnp.sqrt(disc)) / (2.0 * k2)
+    disc = xp.maximum(k1 * k1 - 4.0 * k2 * (k0 - thrust), 0.0)
+    return (-k1 + xp.sqrt(disc)) / (2.0 * k2)
 
 
 def derive_params(params: SimParams) -> SimParams:
-    """Recompute the derived fields (inverse inertia, rotor-command limits) from the base fields."""
-    params = params.replace(J_inv=jnp.linalg.inv(params.J))
+    """Recompute the derived fields (inverse inertia, rotor-command limits) from the base fields.
+
+    On NumPy fields (as `params_from_table` builds them) it runs on the host: done with JAX ops
+    outside `jit`, the same arithmetic cost ~1 s of compiling small programs in every process.
+    """
+    inv = np.linalg.inv if isinstance(params.J, np.ndarray) else jnp.linalg.inv
+    params = params.replace(J_inv=inv(params.J))
     if params.thrust_coef is not None:
         params = params.replace(
             rpm_min=rpm_for_thrust(params.thrust_coef, params.thrust_min),
@@ -155,21 +164,18 @@ def make_params(
     return params_from_table(drone_model_params(drone, dynamics), n_worlds, n_drones, device)
 
 
-def params_from_table(
-    raw: dict[str, Any], n_worlds: int, n_drones: int, device: jax.Device | None = None
-) -> SimParams:
+def params_from_table(raw: dict[str, Any], n_worlds: int, n_drones: int, device: jax.Device | None = None) -> SimParams:
     """`SimParams` from a merged parameter table (`drone_model_params`, or a drone file), tiled."""
     dtype = jnp.zeros(()).dtype  # float32, or float64 when x64 is enabled
 
-    def tile(value: Any) -> jax.Array:  # noqa: ANN401
+    def tile(value: Any) -> np.ndarray:  # noqa: ANN401
         arr = np.atleast_1d(np.asarray(value, dtype=np.float64))
-        arr = np.broadcast_to(arr, (n_worlds, n_drones, *arr.shape))
-        return jax.device_put(jnp.asarray(arr, dtype=dtype), device)
+        return np.broadcast_to(arr, (n_worlds, n_drones, *arr.shape)).astype(dtype)
 
     fields = {name: tile(raw[key]) for name, key in FIELD_SOURCES.items() if key in raw}
     fields["gravity"] = tile(gravity())
     fields["J_inv"] = fields["J"]  # replaced by derive_params
-    return derive_params(SimParams(**fields))
+    return jax.tree.map(lambda x: jax.device_put(x, device), derive_params(SimParams(**fields)))
 
 
 def params_to_table(params: SimParams, world: int = 0, drone: int = 0) -> dict[str, Any]:

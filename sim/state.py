@@ -139,17 +139,23 @@ def grid_positions(n_drones: int, spacing: float = 1.0) -> np.ndarray:
     return np.concatenate([xy, np.zeros((n_drones, 1))], axis=-1)
 
 
+def _zeros(shape: tuple[int, ...], dtype: jnp.dtype) -> jax.Array:
+    """`jnp.zeros` made on the host: outside `jit`, jnp.zeros and `.at[].set` compile a program each."""
+    return jnp.asarray(np.zeros(shape, dtype))
+
+
 def make_state(n_worlds: int, n_drones: int, dtype: jnp.dtype) -> SimState:
     """Default state: drones on the start grid, level, at rest, rotors stopped."""
-    zeros3 = jnp.zeros((n_worlds, n_drones, 3), dtype)
-    pos = jnp.broadcast_to(jnp.asarray(grid_positions(n_drones), dtype), (n_worlds, n_drones, 3))
-    quat = jnp.zeros((n_worlds, n_drones, 4), dtype).at[..., 3].set(1.0)
+    zeros3 = _zeros((n_worlds, n_drones, 3), dtype)
+    pos = np.broadcast_to(grid_positions(n_drones).astype(dtype), (n_worlds, n_drones, 3))
+    quat = np.zeros((n_worlds, n_drones, 4), dtype)
+    quat[..., 3] = 1.0
     return SimState(
-        pos=pos,
-        quat=quat,
+        pos=jnp.asarray(pos),
+        quat=jnp.asarray(quat),
         vel=zeros3,
         ang_vel=zeros3,
-        rotor_vel=jnp.zeros((n_worlds, n_drones, 4), dtype),
+        rotor_vel=_zeros((n_worlds, n_drones, 4), dtype),
         force=zeros3,
         torque=zeros3,
     )
@@ -157,17 +163,17 @@ def make_state(n_worlds: int, n_drones: int, dtype: jnp.dtype) -> SimState:
 
 def make_state_deriv(n_worlds: int, n_drones: int, dtype: jnp.dtype) -> SimStateDeriv:
     """All-zero state derivative."""
-    zeros3 = jnp.zeros((n_worlds, n_drones, 3), dtype)
-    return SimStateDeriv(zeros3, zeros3, zeros3, zeros3, jnp.zeros((n_worlds, n_drones, 4), dtype))
+    zeros3 = _zeros((n_worlds, n_drones, 3), dtype)
+    return SimStateDeriv(zeros3, zeros3, zeros3, zeros3, _zeros((n_worlds, n_drones, 4), dtype))
 
 
 def make_controls(stages: tuple[Control, ...], n_worlds: int, n_drones: int, dtype: jnp.dtype) -> SimControls:
     """Controller memories for the controller `stages` (`sim.models.used_stages`), all cleared."""
 
     def z(k: int) -> jax.Array:
-        return jnp.zeros((n_worlds, n_drones, k), dtype)
+        return _zeros((n_worlds, n_drones, k), dtype)
 
-    never = jnp.full((n_worlds, 1), -1, jnp.int32)
+    never = jnp.asarray(np.full((n_worlds, 1), -1, np.int32))
     out = {}
     if Control.state in stages:
         out["state"] = StateControl(staged_cmd=z(13), cmd=z(13), steps=never, pos_err_i=z(3))
@@ -239,9 +245,9 @@ def make_core(freq: int, n_worlds: int, n_drones: int, rng_key: int | jax.Array)
     """Step counters at zero, the PRNG key, and a stale MJX flag."""
     key = seed_key(rng_key) if isinstance(rng_key, int) else rng_key
     return SimCore(
-        steps=jnp.zeros((n_worlds, 1), jnp.int32),
+        steps=_zeros((n_worlds, 1), np.int32),
         rng_key=key,
-        mjx_synced=jnp.array(False),
+        mjx_synced=jnp.asarray(np.False_),
         freq=freq,
         n_worlds=n_worlds,
         n_drones=n_drones,

@@ -67,11 +67,12 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
             keyword is a TypeError, as Python raises for an unexpected keyword argument.
 
     Info:
-        Gymnasium's vector convention: every key `k` at every level (`reward_terms` and its
-        terms, `final_info` and its entries) has a bool mask `_k` (num_envs,) of the envs that
-        report it; its values elsewhere are meaningless. NEXT_STEP envs reset instead of stepped
-        report nothing; SAME_STEP envs that ended report under `final_info`, their last
-        observation is `final_obs[i]` (an object array, None elsewhere), as `SyncVectorEnv` does.
+        Each unweighted reward term is the flat key `reward_<term>`, as in Gymnasium's MuJoCo
+        envs. Gymnasium's vector convention: every key `k` at every level (`final_info` and its
+        entries too) has a bool mask `_k` (num_envs,) of the envs that report it; its values
+        elsewhere are meaningless. NEXT_STEP envs reset instead of stepped report nothing;
+        SAME_STEP envs that ended report under `final_info`, their last observation is
+        `final_obs[i]` (an object array, None elsewhere), as `SyncVectorEnv` does.
 
     Pickling:
         A pickled env (pickle, cloudpickle) is rebuilt from its constructor arguments in the new

@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from collections.abc import Callable
-from typing import Any
+from collections.abc import Callable, Iterable
+from typing import Any, ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -44,6 +44,11 @@ class DroneConfig:
     weights: tuple[tuple[str, float], ...]  # reward-term weights
     sim_step: Callable[[SimData, int], SimData]
     sim_reset: Callable[[SimData, SimData, jax.Array], SimData]
+    #: The step info's keys besides the reward terms' `reward_<term>` (each env kind names its own).
+    info_keys: ClassVar[tuple[str, ...]] = ()
+
+    def __post_init__(self) -> None:
+        check_reward_terms([k for k, _ in self.weights], self.info_keys)
 
 
 def select(mask: jax.Array, new: Any, old: Any) -> Any:  # noqa: ANN401
@@ -79,6 +84,34 @@ def weighted_reward(cfg: DroneConfig, terms: dict[str, jax.Array]) -> jax.Array:
     """The reward: the terms weighted by `cfg.weights` (a term without a weight counts 0)."""
     weights = dict(cfg.weights)
     return sum(weights.get(k, 0.0) * v for k, v in terms.items())
+
+
+#: Each reward term is the flat info key `reward_<term>`, as Gymnasium's MuJoCo v5 envs report
+#: `reward_forward`, `reward_ctrl`: flat keys, which every vector-env reader handles (torchrl's
+#: reader fails on a nested info dict, docs/rl-libraries.md "torchrl").
+REWARD_KEY_PREFIX = "reward_"
+
+
+def reward_info(terms: dict[str, Any]) -> dict[str, Any]:
+    """The info entries of the reward terms {term: value}: {`reward_<term>`: value}."""
+    return {REWARD_KEY_PREFIX + k: v for k, v in terms.items()}
+
+
+def reward_terms_of(info: dict[str, Any]) -> dict[str, Any]:
+    """The reward terms {term: value} of a step info (one level: masks and other keys are left out)."""
+    n = len(REWARD_KEY_PREFIX)
+    return {k[n:]: v for k, v in info.items() if k.startswith(REWARD_KEY_PREFIX)}
+
+
+def check_reward_terms(names: Iterable[Any], info_keys: Iterable[str]) -> None:
+    """ValueError unless every term name is a non-empty string whose `reward_<term>` is no other info key."""
+    taken = set(info_keys)
+    for name in names:
+        if not isinstance(name, str) or not name:
+            raise ValueError(f"reward term names must be non-empty strings, got {name!r}")
+        key = REWARD_KEY_PREFIX + name
+        if key in taken or f"_{key}" in taken:
+            raise ValueError(f"reward term {name!r}: its info key {key!r} is already an info key of this env")
 
 
 StepFn = Callable[[Any, Any, SimData, jax.Array], tuple[Any, tuple]]  # (cfg, state, default_sim, action)
@@ -149,6 +182,9 @@ class EnvConfig(DroneConfig):
 
     task: Task
     autoreset_mode: str
+    info_keys: ClassVar[tuple[str, ...]] = (
+        "is_success", "crashed", "diverged", "action_nonfinite", "final_obs", "final_info"
+    )  # fmt: skip
     # Resample only the few reset worlds (`_sample_episodes`); off for envs split over several
     # devices, where counting the reset worlds would be an all-reduce in every step (`sim.stages.SHARDED`).
     compact_reset: bool = True
@@ -260,7 +296,7 @@ def evaluate(cfg: EnvConfig, prev: EnvState, state: EnvState, action: jax.Array)
     terms = {k: jnp.where(diverged, v if k == "crash" else 0.0, v) for k, v in terms.items()}
     reward = weighted_reward(cfg, terms)
     success = cfg.task.success(state.sim, task, state.steps, terminated | truncated)
-    info = {"is_success": success, "reward_terms": terms, "crashed": crash, "diverged": diverged}
+    info = {"is_success": success, "crashed": crash, "diverged": diverged} | reward_info(terms)
     return state, {"terminated": terminated, "truncated": truncated, "reward": reward, "info": info}
 
 

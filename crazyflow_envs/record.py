@@ -25,10 +25,10 @@ import jax.numpy as jnp
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorWrapper
 
+from crazyflow_envs.core import reward_info, reward_terms_of
 from crazyflow_envs.policies import POLICIES, Policy, load_policy_file, make_policy
 from crazyflow_envs.recorder import RolloutRecorder, check_output_path, import_rerun
 from crazyflow_envs.registration import resolve_id
-from crazyflow_envs.vector_info import without_masks
 from crazyflow_envs.visuals import Points, Visual, check_visuals
 
 if TYPE_CHECKING:
@@ -164,7 +164,7 @@ class RecordRollout(VectorWrapper, _EpisodeLog):
             self._start(term | trunc)
         self._pending = term | trunc
         if self._steps % self.every == 0:
-            terms = without_masks(info["reward_terms"])
+            terms = reward_terms_of(info)
             frame = {"action": np.asarray(actions, np.float64)[self._idx].reshape(len(self._idx), -1, 4),
                      "reward": _numpy(reward, self._idx), "is_success": success,
                      "reward_terms": {k: _numpy(v, self._idx) for k, v in terms.items()}}  # fmt: skip
@@ -238,7 +238,7 @@ class RecordSwarmRollout(_EpisodeLog):
         if self._steps % self.every == 0:
             frame = {"action": action[self._idx].astype(np.float64), "reward": reward[self._idx],
                      "is_success": success, "reward_terms": {k: np.asarray(v)[self._idx]
-                                                             for k, v in info["reward_terms"].items()}}  # fmt: skip
+                                                             for k, v in reward_terms_of(info).items()}}  # fmt: skip
             self._log_env(frame)
         return out
 
@@ -254,12 +254,12 @@ class RecordSwarmRollout(_EpisodeLog):
 
         action = np.array([[np.asarray(actions.get(a, np.zeros(4)), np.float64) for a in agents]])
         infos = out[4]
-        terms = sorted({k for i in infos.values() for k in i["reward_terms"]})
+        terms = {a: reward_terms_of(i) for a, i in infos.items()}
+        names = sorted({k for t in terms.values() for k in t})
         info = {
             "world_done": np.array([not self.env.agents]),
             "is_success": np.array([any(i["is_success"] for i in infos.values())]),
-            "reward_terms": {k: per_agent({a: i["reward_terms"][k] for a, i in infos.items()}) for k in terms},
-        }
+        } | reward_info({k: per_agent({a: t[k] for a, t in terms.items()}) for k in names})
         return action.reshape(1, d, 4), per_agent(out[1]), per_agent(out[2]).astype(bool), info
 
     def _log_env(self, frame: dict[str, Any]) -> None:

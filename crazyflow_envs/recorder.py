@@ -40,7 +40,7 @@ REFERENCE = WORLD + "/reference"  # static LineStrips3D: one lap of the referenc
 REFERENCE_NOW = WORLD + "/reference_now"  # Points3D: the reference point at the current time
 ACTION = WORLD + "/action/drone_{d}"  # Scalars: the 4 action components given to step()
 REWARD = WORLD + "/reward"  # Scalars: the reward step() returned
-REWARD_TERM = WORLD + "/reward_terms/{term}"  # Scalars: `info["reward_terms"][term]`
+REWARD_TERM = WORLD + "/reward_terms/{term}"  # Scalars: the term `info["reward_<term>"]`
 SUCCESS = WORLD + "/is_success"  # Scalars: info["is_success"] as 0 / 1
 EPISODE = WORLD + "/episode"  # Scalars: index of the episode the world is in (0 = first recorded)
 EVENTS = WORLD + "/events"  # TextLog: episode starts and ends

@@ -21,7 +21,8 @@ from gymnasium.vector import AutoresetMode, VectorEnv, VectorWrapper
 from gymnasium.vector.utils import batch_space
 from scipy.spatial.transform import Rotation
 
-from crazyflow_envs.vector_info import per_env, stacked_final_obs, without_masks
+from crazyflow_envs.core import reward_terms_of
+from crazyflow_envs.vector_info import per_env, stacked_final_obs
 
 #: Observation keys that hold world-frame vectors, and their names after BodyFrameObservation.
 WORLD_FRAME_KEYS = ("vel", "difference_to_goal", "difference_to_target_vel")
@@ -201,7 +202,7 @@ class ObsActionHistory(VectorWrapper):
 
 
 class RewardTermWeights(VectorWrapper):
-    """Recompute the reward from `info["reward_terms"]` with new weights for some terms.
+    """Recompute the reward from the unweighted terms `info["reward_<term>"]` with new weights for some terms.
 
     Args:
         env: a batched task env (its info carries the unweighted terms).
@@ -220,7 +221,7 @@ class RewardTermWeights(VectorWrapper):
     def step(self, actions: Any) -> tuple[Any, np.ndarray, Any, Any, dict]:  # noqa: ANN401
         """Step and re-weight; terms of reset envs are zero, as their reward is."""
         obs, reward, term, trunc, info = self.env.step(actions)
-        terms = without_masks(info["reward_terms"])
+        terms = reward_terms_of(info)
         reward = sum(self.weights[k] * np.asarray(v) for k, v in terms.items()).astype(np.float32)
         return obs, reward, term, trunc, info
 

@@ -13,12 +13,21 @@ neighbour range) with a fixed number of candidates per cell would replace `pair_
 from __future__ import annotations
 
 import dataclasses
+from typing import ClassVar
 
 import jax
 import jax.numpy as jnp
 
 from crazyflow_envs.actions import ACTION_SIZE
-from crazyflow_envs.core import DroneConfig, advance, restart_sim, sanitize_action, select, weighted_reward
+from crazyflow_envs.core import (
+    DroneConfig,
+    advance,
+    restart_sim,
+    reward_info,
+    sanitize_action,
+    select,
+    weighted_reward,
+)
 from crazyflow_envs.swarm.formation import assign_slots, draw_slots
 from crazyflow_envs.swarm.observe import observe
 from crazyflow_envs.tasks.task import finite_drones
@@ -42,6 +51,11 @@ DEFAULT_WEIGHTS = {
 @dataclasses.dataclass(frozen=True)
 class SwarmConfig(DroneConfig):
     """Static settings of a swarm env: `DroneConfig`'s and the formation task's."""
+
+    info_keys: ClassVar[tuple[str, ...]] = (
+        "is_success", "collision_drone", "collision_floor", "was_alive", "alive", "world_done",
+        "action_nonfinite", "final_obs",
+    )  # fmt: skip
 
     n_drones: int
     n_neighbors: int  # K nearest neighbours in each observation
@@ -202,13 +216,12 @@ def evaluate(cfg: SwarmConfig, prev: SwarmState, sim: SimData, action: jax.Array
     state = prev.replace(sim=sim, alive=alive, steps=steps, prev_action=action, hold=hold, done=prev.done | ended)
     info = {
         "is_success": hold >= cfg.hold_steps,
-        "reward_terms": terms,
         "collision_drone": hit_drone & was_alive,
         "collision_floor": hit_floor & was_alive,
         "was_alive": was_alive,
         "alive": alive,
         "world_done": ended,
-    }
+    } | reward_info(terms)
     out = {"reward": reward, "terminated": crash, "truncated": alive & time_up[:, None], "info": info}
     return state, out
 

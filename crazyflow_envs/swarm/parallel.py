@@ -10,6 +10,7 @@ import pettingzoo
 from gymnasium import spaces
 
 from crazyflow_envs.actions import ACTION_SIZE
+from crazyflow_envs.core import reward_info, reward_terms_of
 from crazyflow_envs.swarm.batched import BatchedSwarmEnv
 from crazyflow_envs.tasks.task import ANG_VEL_LIMIT, POS_LIMIT, VEL_LIMIT
 
@@ -49,7 +50,7 @@ class SwarmEnv(pettingzoo.ParallelEnv):
         (+1, exp(-(d/success_radius)^2)), alive (+0.2 per step, so crashing early never pays),
         collision (-20, at the crash), near_miss (-1, summed intrusion of live drones into
         `near_miss_dist`), action_smoothness (-0.05, |a - a_prev|^2).
-        Each term is in `infos[agent]["reward_terms"]`.
+        Each term is in `infos[agent]["reward_<term>"]`, e.g. `infos[agent]["reward_progress"]`.
 
     Termination and truncation:
         A drone terminates when its collision sphere touches another live drone's or the floor
@@ -140,16 +141,16 @@ class SwarmEnv(pettingzoo.ParallelEnv):
         obs, reward, terminated, truncated, info = self.batch.step(self._action_array(actions))
         live = self.agents
         idx = [self._index[a] for a in live]
-        terms = {k: v[0, idx] for k, v in info["reward_terms"].items()}
+        terms = {k: v[0, idx] for k, v in reward_terms_of(info).items()}
         success = bool(info["is_success"][0])
         infos = {
             a: {
                 "is_success": success,
-                "reward_terms": {k: float(v[j]) for k, v in terms.items()},
                 "action_nonfinite": bool(info["action_nonfinite"][0, i]),
                 "collision_drone": bool(info["collision_drone"][0, i]),
                 "collision_floor": bool(info["collision_floor"][0, i]),
             }
+            | reward_info({k: float(v[j]) for k, v in terms.items()})
             for j, (a, i) in enumerate(zip(live, idx, strict=False))
         }
         out = (

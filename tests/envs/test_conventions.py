@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 
 import cloudpickle
@@ -13,7 +14,11 @@ from gymnasium.utils.env_checker import check_env
 from gymnasium.vector import AutoresetMode
 
 import crazyflow_envs  # noqa: F401
-from crazyflow_envs.swarm import parallel_env
+from crazyflow_envs.base import DroneVecEnv
+from crazyflow_envs.core import EnvConfig, check_reward_terms
+from crazyflow_envs.swarm import BatchedSwarmEnv, parallel_env
+from crazyflow_envs.swarm.core import SwarmConfig
+from crazyflow_envs.tasks.reach_pos import ReachPosTask
 
 N = 3
 ZERO = np.zeros((N, 4), np.float32)
@@ -102,7 +107,33 @@ def test_masks_do_not_make_reward_terms_or_single_env_info_wrong():
     single = gymnasium.make("DroneReachPos-v0")
     single.reset(seed=0)
     sinfo = single.step(np.zeros(4, np.float32))[4]
-    assert not [k for k in sinfo if k.startswith("_")] and not [k for k in sinfo["reward_terms"] if k.startswith("_")]
+    assert not [k for k in sinfo if k.startswith("_")] and "reward_distance" in sinfo
+
+
+def test_reward_terms_are_flat_keys_beside_the_declared_info_keys():
+    env = _native("SameStep")
+    env.reset(seed=0)
+    for _ in range(3):  # 3-step episodes: every env ends at the third step
+        info = env.step(ZERO)[4]
+    terms = {f"reward_{k}" for k, _ in env.unwrapped.cfg.weights}
+    assert "reward_distance" in terms
+    assert {k for k in info if not k.startswith("_")} == set(EnvConfig.info_keys) | terms
+    assert {k for k in info["final_info"] if not k.startswith("_")} == set(EnvConfig.info_keys) - {
+        "final_obs",
+        "final_info",
+    } | terms
+    batch = BatchedSwarmEnv(1, 2)
+    batch.reset(seed=0)
+    sinfo = batch.step(np.zeros((1, 2, 4)))[4]
+    assert set(sinfo) == set(SwarmConfig.info_keys) | {f"reward_{k}" for k, _ in batch.cfg.weights}
+
+
+def test_reward_term_names_are_checked_at_construction():
+    task = ReachPosTask()
+    with pytest.raises(ValueError, match="non-empty strings"):
+        DroneVecEnv(dataclasses.replace(task, weights=(*task.weights, ("", 1.0))))
+    with pytest.raises(ValueError, match="info key 'reward_x' is already an info key"):
+        check_reward_terms(["distance", "x"], ("is_success", "reward_x"))
 
 
 def test_unknown_keyword_is_a_type_error_and_bad_values_stay_value_errors():

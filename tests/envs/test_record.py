@@ -11,9 +11,9 @@ import pytest
 
 import crazyflow_envs  # noqa: F401
 from crazyflow_envs import record, recorder
+from crazyflow_envs.core import reward_terms_of
 from crazyflow_envs.record import RecordRollout
 from crazyflow_envs.tasks.figure_eight import figure_eight
-from crazyflow_envs.vector_info import without_masks
 
 pytest.importorskip("rerun")
 from rerun.chunk import RrdReader  # noqa: E402
@@ -64,7 +64,7 @@ def run(env, rec_path, steps, worlds, seed=0, **kwargs):
         for k, v in (("action", action), ("reward", reward), ("term", term), ("trunc", trunc),
                      ("success", info["is_success"]), ("pos", np.asarray(base.sim.data.states.pos)),
                      ("quat", np.asarray(base.sim.data.states.quat)), ("task", base.state.task),
-                     ("terms", without_masks(info["reward_terms"]))):  # fmt: skip
+                     ("terms", reward_terms_of(info))):  # fmt: skip
             log[k].append(v)
     rec.close()
     return log
@@ -277,7 +277,7 @@ def test_swarm_batched_recording(tmp_path):
         rewards.append(reward)
         slots.append(np.asarray(env.state.slots))
         done.append(info["world_done"])
-        terms.append(info["reward_terms"])
+        terms.append(reward_terms_of(info))
     rec.close()
     data = read_rrd(tmp_path / "s.rrd")
     for w in (0, 2):

@@ -50,7 +50,7 @@ def test_make_single_episode_ends_and_reset_restarts(env_id):
         obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
         assert env.observation_space.contains(obs)
         assert isinstance(reward, float) and np.isfinite(reward)
-        assert set(info["reward_terms"]) == {k for k, _ in env.unwrapped.vec.cfg.weights}
+        assert {k for k in info if k.startswith("reward_")} == {f"reward_{k}" for k, _ in env.unwrapped.vec.cfg.weights}
         if terminated or truncated:
             break
     assert terminated or truncated

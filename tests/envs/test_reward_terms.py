@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import crazyflow_envs  # noqa: F401
-from crazyflow_envs.vector_info import without_masks
+from crazyflow_envs.core import reward_terms_of
 
 
 def _env(env_id, **kw):
@@ -106,7 +106,7 @@ def test_reward_is_weighted_sum_of_terms(env_id):
     assert weights["crash"] == -3.0
     for _ in range(3):
         _, reward, _, _, info = env.step(env.action_space.sample())
-    expected = sum(weights[k] * v for k, v in without_masks(info["reward_terms"]).items())
+    expected = sum(weights[k] * v for k, v in reward_terms_of(info).items())
     np.testing.assert_allclose(reward, expected, rtol=1e-5, atol=1e-6)
 
 

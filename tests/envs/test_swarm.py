@@ -93,7 +93,7 @@ def test_colliding_agents_leave_and_never_return():
     move_drones(env.batch, {(0, 1): p0 + [0.05, 0.0, 0.0]})
     obs, rew, term, trunc, info = env.step(zero_actions(env))
     assert term == {"drone_0": True, "drone_1": True, "drone_2": False, "drone_3": False}
-    assert info["drone_0"]["collision_drone"] and info["drone_1"]["reward_terms"]["collision"] == 1.0
+    assert info["drone_0"]["collision_drone"] and info["drone_1"]["reward_collision"] == 1.0
     assert env.agents == ["drone_2", "drone_3"]
     assert set(obs) == set(rew) == set(info) == {f"drone_{i}" for i in range(4)}  # their last step is reported
     assert np.any(obs["drone_0"] != 0)  # a crashing drone gets its real last observation
@@ -258,7 +258,7 @@ def test_batched_shapes(w, d):
     obs, reward, term, trunc, info = batch.step(np.zeros((w, d, 4)))
     assert obs.shape == (w, d, 32) and reward.shape == term.shape == trunc.shape == (w, d)
     assert info["is_success"].shape == (w,) and info["final_obs"].shape == obs.shape
-    assert set(info["reward_terms"]) == set(core.DEFAULT_WEIGHTS)
+    assert {k for k in info if k.startswith("reward_")} == {f"reward_{k}" for k in core.DEFAULT_WEIGHTS}
     with pytest.raises(ValueError, match="shape"):
         batch.step(np.zeros((w, d + 1, 4)))
 
@@ -286,7 +286,7 @@ def test_reward_terms_on_hand_built_states():
     # drone 0 in its slot, drone 1 0.2 m from drone 0 (near miss, no contact), drone 2 far from both
     move_drones(batch, {(0, 0): slots[0], (0, 1): slots[0] + [0.2, 0, 0], (0, 2): slots[0] + [3.0, 3.0, 0]}, vel=0.0)
     _, reward, term, _, info = batch.step(np.zeros((1, 3, 4)))
-    t = {k: v[0] for k, v in info["reward_terms"].items()}
+    t = {k.removeprefix("reward_"): v[0] for k, v in info.items() if k.startswith("reward_")}
     assert not term.any()
     assert t["precision"][0] > 0.9 and t["slot_error"][0] < 0.02
     intrusion = (0.3 - 0.2) / (0.3 - 0.14)

@@ -33,7 +33,9 @@ def test_rollout_shapes_dtypes_and_containment():
         assert reward.shape == (N,) and reward.dtype == np.float32
         assert term.shape == (N,) and term.dtype == bool and trunc.dtype == bool
         assert info["is_success"].shape == (N,)
-        assert all(v.shape == (N,) for v in info["reward_terms"].values())
+        assert all(
+            info[f"reward_{k}"].shape == info[f"_reward_{k}"].shape == (N,) for k, _ in env.unwrapped.cfg.weights
+        )
     env.close()
 
 
@@ -89,7 +91,7 @@ def test_reward_of_ending_step_is_computed_before_reset():
     goal = env.unwrapped.state.task["goal"]  # already the new episode's goal
     final = np.stack([f["difference_to_goal"] for f in info["final_obs"]])  # every env ended here
     dist_final = np.linalg.norm(final, axis=-1)
-    np.testing.assert_allclose(info["final_info"]["reward_terms"]["distance"], np.exp(-2 * dist_final), rtol=1e-4)
+    np.testing.assert_allclose(info["final_info"]["reward_distance"], np.exp(-2 * dist_final), rtol=1e-4)
     assert goal.shape == (N, 3)
 
 

@@ -8,7 +8,7 @@ import pytest
 from gymnasium.wrappers.vector import FilterObservation, FlattenObservation
 
 import crazyflow_envs  # noqa: F401
-from crazyflow_envs.vector_info import without_masks
+from crazyflow_envs.core import reward_terms_of
 from crazyflow_envs.wrappers import (
     ActionRatePenalty,
     BodyFrameObservation,
@@ -84,7 +84,7 @@ def test_reward_term_weights_reweight():
     env.reset(seed=0)
     _, reward, _, _, info = env.step(np.zeros((N, 4), np.float32))
     w = env.weights
-    expected = sum(w[k] * v for k, v in without_masks(info["reward_terms"]).items())
+    expected = sum(w[k] * v for k, v in reward_terms_of(info).items())
     np.testing.assert_allclose(reward, expected, rtol=1e-6)
     assert w["precision"] == 0.0
     with pytest.raises(ValueError, match="unknown reward terms"):

@@ -12,8 +12,8 @@ import gymnasium
 import numpy as np
 
 import crazyflow_envs  # noqa: F401  (registers the Drone*-v0 ids)
+from crazyflow_envs.core import reward_terms_of
 from crazyflow_envs.policies import make_policy
-from crazyflow_envs.vector_info import without_masks
 
 
 def main(num_envs: int = 16, steps: int = 250, seed: int = 0) -> dict[str, float]:
@@ -31,8 +31,9 @@ def main(num_envs: int = 16, steps: int = 250, seed: int = 0) -> dict[str, float
             obs, reward, terminated, truncated, info = env.step(policy(obs))
             returns += reward
             crashes += int(np.sum(info["crashed"]))
-        # Each info key has a Gymnasium `_key` mask beside it; `without_masks` leaves the terms.
-        terms = {k: round(float(np.mean(v)), 3) for k, v in without_masks(info["reward_terms"]).items()}
+        # Each unweighted reward term is its own info key, `info["reward_distance"]` and so on (each
+        # with a Gymnasium `_key` mask beside it); `reward_terms_of` collects them as {term: value}.
+        terms = {k: round(float(np.mean(v)), 3) for k, v in reward_terms_of(info).items()}
         print(f"{name:>6}: mean return {returns.mean():8.2f}, crashes {crashes}, last reward terms {terms}")
         results[name] = float(returns.mean())
     env.close()

@@ -25,13 +25,43 @@ def test_supersuit_concat_vec_envs_and_sb3_ppo_on_the_swarm(client_example):
 def test_torchrl_gym_env_gym_wrapper_and_pettingzoo_wrapper(client_example):
     torch = pytest.importorskip("torch")
     pytest.importorskip("torchrl", reason="torchrl is not installed (the clients extra)")
-    rollouts = client_example("torchrl_envs").main(steps=6)  # check_env_specs passed for each env
+    # 3-step episodes in the batched envs: every env ends at steps 3 and 6
+    rollouts = client_example("torchrl_envs").main(steps=6, max_episode_time=0.06)  # check_env_specs passed for each
     assert tuple(rollouts["single"].batch_size) == (6,)
     assert tuple(rollouts["vector"].batch_size) == (4, 6)
     assert rollouts["vector"]["next", "difference_to_goal"].shape == (4, 6, 3)
     assert rollouts["vector"]["next", "is_success"].dtype == torch.bool  # read by the registered info reader
     assert rollouts["vector"]["next", "crashed"].shape == (4, 6)
     assert tuple(rollouts["swarm"]["next", "drone", "observation"].shape[:2]) == (6, 4)
+    same = rollouts["same_step"]
+    ended = same["next", "done"].squeeze(-1)
+    assert ended[:, [2, 5]].all() and ended.sum() == 8
+    assert same["next", "reward_distance"].shape == (4, 6) and bool((same["next", "reward_distance"] > 0).all())
+    # the ending step's next observation is the episode's last (final_obs), the following step starts from the reset
+    obs = same["next", "observation"]
+    continues = (obs[:, :-1] == same["observation"][:, 1:]).all(-1)
+    assert continues[:, [0, 1, 3, 4]].all() and not continues[:, 2].any()
+    assert bool(obs[:, 2].any(-1).all())  # not zeros, as a Dict observation's final step reads in torchrl 0.15
+
+
+def test_torchrl_gym_env_with_num_envs_passes_check_env_specs():
+    """`GymEnv(id, num_envs=n)` passes torchrl's spec check; its workers' NextStep autoreset zeroes the last step.
+
+    torchrl 0.15 builds an `AsyncVectorEnv` in Gymnasium's default NextStep mode, which has no
+    `final_obs`; torchrl's `VecGymEnvTransform` still swaps one in at each episode end, so the last
+    step's next observation and info read zeros (docs/rl-libraries.md, "torchrl").
+    """
+    pytest.importorskip("torchrl", reason="torchrl is not installed (the clients extra)")
+    from torchrl.envs import GymEnv
+    from torchrl.envs.utils import check_env_specs
+
+    env = GymEnv("crazyflow_envs:DroneReachPos-v0", num_envs=2, max_episode_time=0.06)
+    check_env_specs(env, seed=0)
+    rollout = env.rollout(4, break_when_any_done=False)
+    env.close()
+    assert rollout["next", "done"].squeeze(-1)[:, 2].all()
+    assert bool((rollout["next", "reward_distance"][:, :2] > 0).all())
+    assert not rollout["next", "pos"][:, 2].any() and not rollout["next", "reward_distance"][:, 2].any()
 
 
 @pytest.mark.parametrize("backend", ["torch", "jax"])

@@ -111,7 +111,8 @@ def make_device_evaluator(
     """
     env = gymnasium.make_vec(env_id, num_envs=n_episodes, autoreset_mode="SameStep", **(env_kwargs or {})).unwrapped
     obs, _ = env.reset(seed=seed)
-    # Placed (committed) like the env state: the rollout then runs the program training compiled.
-    start_obs = jax.device_put(flatten_obs(jax.device_get(obs), obs_keys), jax.tree.leaves(env.state)[0].sharding)
+    # Placed (committed) like the env state's per-world arrays: the rollout then runs the program
+    # training compiled (an argument placed otherwise is another program to jit).
+    start_obs = jax.device_put(flatten_obs(jax.device_get(obs), obs_keys), env.state.steps.sharding)
     max_steps = env.cfg.max_episode_steps + 1
     return DeviceEvaluator(rollout, env.state, start_obs, env.sim.default_data, max_steps, n_episodes)

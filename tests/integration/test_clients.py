@@ -45,11 +45,11 @@ def test_torchrl_gym_env_gym_wrapper_and_pettingzoo_wrapper(client_example):
 
 
 def test_torchrl_gym_env_with_num_envs_passes_check_env_specs():
-    """`GymEnv(id, num_envs=n)` passes torchrl's spec check; its workers' NextStep autoreset zeroes the last step.
+    """`GymEnv(id, num_envs=n)` passes torchrl's spec check and carries every flat info key.
 
-    torchrl 0.15 builds an `AsyncVectorEnv` in Gymnasium's default NextStep mode, which has no
-    `final_obs`; torchrl's `VecGymEnvTransform` still swaps one in at each episode end, so the last
-    step's next observation and info read zeros (docs/rl-libraries.md, "torchrl").
+    (torchrl 0.15 builds an `AsyncVectorEnv` in Gymnasium's default NextStep mode, whose episode
+    ends it reads as zeros: torchrl's behaviour, documented in docs/rl-libraries.md, "torchrl", and
+    not asserted here.)
     """
     pytest.importorskip("torchrl", reason="torchrl is not installed (the clients extra)")
     from torchrl.envs import GymEnv
@@ -61,7 +61,6 @@ def test_torchrl_gym_env_with_num_envs_passes_check_env_specs():
     env.close()
     assert rollout["next", "done"].squeeze(-1)[:, 2].all()
     assert bool((rollout["next", "reward_distance"][:, :2] > 0).all())
-    assert not rollout["next", "pos"][:, 2].any() and not rollout["next", "reward_distance"][:, 2].any()
 
 
 @pytest.mark.parametrize("backend", ["torch", "jax"])

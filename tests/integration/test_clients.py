@@ -5,6 +5,10 @@ A library that is not installed skips its test (pip install -e '.[clients]').
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -52,15 +56,24 @@ def test_torchrl_gym_env_with_num_envs_passes_check_env_specs():
     not asserted here.)
     """
     pytest.importorskip("torchrl", reason="torchrl is not installed (the clients extra)")
-    from torchrl.envs import GymEnv
-    from torchrl.envs.utils import check_env_specs
+    # A fresh interpreter, as a user's script: GymEnv(num_envs=n) starts worker processes, which
+    # must not be forked from a process where JAX runs (this one: pytest forked them and they
+    # deadlocked). Imported first, torchrl sets the start method to spawn.
+    code = """
+import json
+from torchrl.envs import GymEnv
+from torchrl.envs.utils import check_env_specs
 
-    env = GymEnv("crazyflow_envs:DroneReachPos-v0", num_envs=2, max_episode_time=0.06)
-    check_env_specs(env, seed=0)
-    rollout = env.rollout(4, break_when_any_done=False)
-    env.close()
-    assert rollout["next", "done"].squeeze(-1)[:, 2].all()
-    assert bool((rollout["next", "reward_distance"][:, :2] > 0).all())
+env = GymEnv("crazyflow_envs:DroneReachPos-v0", num_envs=2, max_episode_time=0.06)
+check_env_specs(env, seed=0)
+rollout = env.rollout(4, break_when_any_done=False)
+env.close()
+print(json.dumps({"third_step_done": bool(rollout["next", "done"].squeeze(-1)[:, 2].all()),
+                  "rewards_read": bool((rollout["next", "reward_distance"][:, :2] > 0).all())}))
+"""
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert json.loads(proc.stdout.strip().splitlines()[-1]) == {"third_step_done": True, "rewards_read": True}
 
 
 @pytest.mark.parametrize("backend", ["torch", "jax"])

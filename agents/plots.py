@@ -5,16 +5,16 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import matplotlib
-
-matplotlib.use("Agg")  # headless: the figure goes to a file
-import matplotlib.pyplot as plt  # noqa: E402
-
 
 def plot_learning_curve(history: list[dict[str, Any]], path: Path, title: str) -> None:
     """Write a two-panel PNG (mean return, success rate) of the evaluation history."""
+    # matplotlib's object API, no pyplot: no GUI backend, and a figure that nothing global holds.
+    # Imported here, where the figure is drawn: the import is up to a second of a run's start-up.
+    from matplotlib.figure import Figure
+
     steps = [h["env_steps"] for h in history]
-    fig, (ax_ret, ax_succ) = plt.subplots(1, 2, figsize=(10, 3.8))
+    fig = Figure(figsize=(10, 3.8))
+    ax_ret, ax_succ = fig.subplots(1, 2)
     ax_ret.plot(steps, [h["mean_return"] for h in history], marker="o")
     ax_ret.set(xlabel="env steps", ylabel="mean evaluation return", title="return")
     ax_succ.plot(steps, [h["success_rate"] for h in history], marker="o", color="tab:green")
@@ -25,4 +25,3 @@ def plot_learning_curve(history: list[dict[str, Any]], path: Path, title: str) -
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)

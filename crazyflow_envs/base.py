@@ -210,14 +210,15 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
         if not self._driver.started or seed is not None:
             self.sim.seed(seed if seed is not None else int(self.np_random.integers(2**31)))
             self._driver.state = core.init_state(self.cfg, self.sim.data, self._ranges)
-            mask = self._reset_mask(None)
+            mask = None
         obs = self._driver.reset(self.state.replace(ranges=self._ranges), mask)
         self._render_human()
         return self._out(obs), {}
 
-    def _reset_mask(self, mask: Any) -> jax.Array:  # noqa: ANN401
+    def _reset_mask(self, mask: Any) -> jax.Array | None:  # noqa: ANN401
+        """The checked `reset_mask` option; None (no option) resets every env (`core.reset_worlds`)."""
         if mask is None:
-            return jnp.ones(self.num_envs, bool)
+            return None
         arr = np.asarray(mask)
         if arr.shape != (self.num_envs,) or arr.dtype != bool:
             raise ValueError(

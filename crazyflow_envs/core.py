@@ -127,7 +127,7 @@ def compiled_step(step_fn: StepFn, cfg: DroneConfig) -> Callable:
 def compiled_reset(reset_fn: Callable, observe_fn: Callable, cfg: DroneConfig) -> Callable:
     """Jitted `(state, default_sim, mask) -> (state, obs)`: `reset_fn` in the masked worlds, then `observe_fn`."""
 
-    def reset(state: Any, default_sim: SimData, mask: jax.Array) -> tuple[Any, Any]:  # noqa: ANN401
+    def reset(state: Any, default_sim: SimData, mask: jax.Array | None) -> tuple[Any, Any]:  # noqa: ANN401
         state = reset_fn(cfg, state, default_sim, mask)
         return state, observe_fn(cfg, state)
 
@@ -230,15 +230,18 @@ COMPACT_RESET_MIN_WORLDS = 256
 
 
 def _sample_episodes(
-    cfg: EnvConfig, key: jax.Array, sim: SimData, task: TaskState, ranges: Ranges, mask: jax.Array
+    cfg: EnvConfig, key: jax.Array, sim: SimData, task: TaskState, ranges: Ranges, mask: jax.Array | None
 ) -> tuple[Any, TaskState]:
-    """(states, task state) with a new episode sampled in the masked worlds, the rest as they were.
+    """(states, task state) with a new episode in the masked worlds (None: every world), the rest as they were.
 
     An autoreset runs at every env step and usually resets a few worlds, while sampling draws
     random numbers for every world it is given (about a third of a 1024-env step on the 2-core
     CPU, BENCHMARKS.md "Env step"). So with up to `n // 16` masked worlds, only those are
     gathered, sampled and scattered back; with more, every world is sampled and the masked kept.
     """
+    if mask is None:  # a reset of every world (the env's `reset()`): one sampler in the program, nothing to keep
+        new_sim, new_task = cfg.task.reset(key, sim, task, ranges)
+        return new_sim.states, new_task
     n = mask.shape[0]
 
     def every_world(_: None) -> tuple[Any, TaskState]:
@@ -263,10 +266,17 @@ def _sample_episodes(
     return jax.lax.cond(jnp.sum(mask) <= room, few_worlds, every_world, None)
 
 
-def reset_worlds(cfg: EnvConfig, state: EnvState, default_sim: SimData, mask: jax.Array) -> EnvState:
-    """Start a new episode in the masked worlds; every other world is left exactly as it was."""
+def reset_worlds(cfg: EnvConfig, state: EnvState, default_sim: SimData, mask: jax.Array | None) -> EnvState:
+    """Start a new episode in the masked worlds, every other left exactly as it was; `mask=None`: in every world.
+
+    None compiles a smaller program than an all-True mask (no choice between samplers) and gives
+    the same state.
+    """
+    sampled = mask
+    if mask is None:
+        mask = jnp.ones(state.steps.shape[0], bool)
     sim, sub = restart_sim(cfg, state.sim, default_sim, mask)
-    states, task = _sample_episodes(cfg, sub, sim, state.task, state.ranges, mask)
+    states, task = _sample_episodes(cfg, sub, sim, state.task, state.ranges, sampled)
     return state.replace(
         sim=sim.replace(states=states),
         task=task,

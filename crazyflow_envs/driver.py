@@ -74,8 +74,8 @@ class Driver:
             raise ValueError(f"state must be a {type(current).__name__} with this env's leaf shapes and dtypes")
         self.state = self.sim.place(value)
 
-    def reset(self, state: Any, mask: jax.Array) -> Any:  # noqa: ANN401
-        """Reset the masked worlds of `state`, which becomes the env's state; returns the observation."""
+    def reset(self, state: Any, mask: jax.Array | None) -> Any:  # noqa: ANN401
+        """Reset the masked worlds of `state` (None: all), which becomes the env's state; returns the observation."""
         self.state, obs = self._reset(state, self.sim.default_data, mask)
         return obs
 

@@ -138,6 +138,27 @@ def test_masked_reset_touches_only_masked_envs():
         assert not np.allclose(new[k][mask], obs[k][mask]) or k == "quat"
 
 
+@pytest.mark.parametrize("env_id", ["DroneReachPos-v0", "DroneLanding-v0", "DroneFigureEightTrajectory-v0"])
+def test_reset_of_every_world_is_the_all_true_mask(env_id):
+    """`reset_worlds(mask=None)` (what `reset()` runs: one sampler compiled) gives the state an all-True mask gives."""
+    from crazyflow_envs import core
+
+    n = 256  # from here on a mask may take the few-worlds sampler; None never does
+    env = gymnasium.make_vec(env_id, num_envs=n)
+    env.reset(seed=4)
+    for _ in range(3):
+        env.step(np.full((n, 4), 0.3, np.float32))
+    cfg, state, default = env.unwrapped.cfg, env.unwrapped.state, env.unwrapped.sim.default_data
+    every = jax.jit(core.reset_worlds, static_argnums=0)
+    by_none, by_mask = every(cfg, state, default, None), every(cfg, state, default, jax.numpy.ones(n, bool))
+    assert jax.tree.structure(by_none) == jax.tree.structure(by_mask)
+    for a, b in zip(jax.tree.leaves(by_none), jax.tree.leaves(by_mask), strict=True):
+        if jax.dtypes.issubdtype(a.dtype, jax.dtypes.prng_key):
+            a, b = jax.random.key_data(a), jax.random.key_data(b)
+        assert a.dtype == b.dtype
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
 @pytest.mark.parametrize("n_reset", [1, 7, 100])  # up to n // 16 = 16: only those worlds are resampled
 def test_autoreset_samples_fresh_episodes_in_exactly_the_reset_worlds(n_reset):
     from crazyflow_envs import core

@@ -272,11 +272,10 @@ def reset_worlds(cfg: EnvConfig, state: EnvState, default_sim: SimData, mask: ja
     None compiles a smaller program than an all-True mask (no choice between samplers) and gives
     the same state.
     """
-    sampled = mask
-    if mask is None:
-        mask = jnp.ones(state.steps.shape[0], bool)
+    every = mask is None
+    mask = jnp.ones(state.steps.shape[0], bool) if every else mask
     sim, sub = restart_sim(cfg, state.sim, default_sim, mask)
-    states, task = _sample_episodes(cfg, sub, sim, state.task, state.ranges, sampled)
+    states, task = _sample_episodes(cfg, sub, sim, state.task, state.ranges, None if every else mask)
     return state.replace(
         sim=sim.replace(states=states),
         task=task,

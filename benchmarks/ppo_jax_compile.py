@@ -75,9 +75,8 @@ def main() -> int:
     settings = OmegaConf.to_object(cfg)
     learner, env = make_learner(settings)  # compiles the reset through the env; timed again below
     rows = []
-    mask = jax.numpy.ones(env.num_envs, bool)
     reset = core.compiled_reset(core.reset_worlds, core.observe, env.cfg)
-    row, _ = stages("env reset", reset, env.state, env.sim.default_data, mask)
+    row, _ = stages("env reset", reset, env.state, env.sim.default_data, None)  # env.reset(): every world
     rows.append(row)
     key = jax.random.key(settings.seed)
     row, init = stages("learner init", learner.init, key, env.state)

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import optax
 
 from agents.device_eval import Rollout, policy_rollout
-from agents.jax_policy import PolicySpec, RunningStats, init_stats, normalize, update_stats
+from agents.jax_policy import PolicySpec, RunningStats, init_networks, init_stats, normalize, update_stats
 from crazyflow_envs import core, draws
 from crazyflow_envs.policies import flatten_obs
 from sim.state import SimData
@@ -101,7 +101,7 @@ class APG:
         """Fresh actor, optimiser and statistics for an env state that has been reset."""
         obs = self._obs(env_state)
         k_actor, key = jax.random.split(key)
-        params = self._spec().actor().init(k_actor, obs[:1])
+        params = init_networks(k_actor, {"actor": self._spec().actor()}, obs.shape[1])["actor"]
         return APGState(
             params, self._optimizer().init(params), update_stats(init_stats(obs.shape[1]), obs), env_state, key
         )

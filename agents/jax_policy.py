@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import io
 import json
+import math
 import zipfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -37,20 +38,55 @@ CHECKPOINT_FORMAT = "crazyflow_envs.jax_policy/1"
 
 
 class MLP(nn.Module):
-    """Fully connected network, orthogonal init (`draws.orthogonal`, SB3's gains: sqrt(2) hidden, `out_scale` last)."""
+    """Fully connected network; `init_networks` gives its parameters (orthogonal, SB3's gains)."""
 
     hidden: Sequence[int]
     out_size: int
     activation: str = "tanh"
-    out_scale: float = 1.0
+    out_scale: float = 1.0  # gain of the last layer's orthogonal init; the hidden layers' is sqrt(2)
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         """(..., in) -> (..., out_size)."""
         act = ACTIVATIONS[self.activation]
         for n in self.hidden:
-            x = act(nn.Dense(n, kernel_init=draws.orthogonal(np.sqrt(2.0)))(x))
-        return nn.Dense(self.out_size, kernel_init=draws.orthogonal(self.out_scale))(x)
+            x = act(nn.Dense(n)(x))
+        return nn.Dense(self.out_size)(x)
+
+
+def init_networks(key: jax.Array, nets: dict[str, MLP], in_dim: int) -> dict[str, Any]:
+    """Flax parameters of each of `nets` for `in_dim` inputs: orthogonal kernels (SB3's init), zero biases.
+
+    Each kernel is `jax.nn.initializers.orthogonal(gain)`'s construction: the QR factor of a normal
+    matrix, its columns' signs fixed by R's diagonal, times sqrt(2) in hidden layers and the net's
+    `out_scale` in the last. All kernels come from one normal draw and one (batched) QR per kernel
+    shape, which XLA:CPU compiles in half the time of flax's per-layer init (one threefry draw and
+    one QR per layer; BENCHMARKS.md "Thirteenth session"). The numbers depend on `key` and on the
+    order of `nets` and their layers.
+    """
+    x = jnp.zeros((1, in_dim), jnp.float32)
+    trees = {name: jax.eval_shape(net.init, key, x) for name, net in nets.items()}  # traced only
+    kernels = []  # (net name, layer name, kernel shape, gain) in draw order
+    for name, net in nets.items():
+        layers = trees[name]["params"]
+        gains = [np.sqrt(2.0)] * len(net.hidden) + [net.out_scale]
+        kernels += [(name, layer, layers[layer]["kernel"].shape, g) for layer, g in zip(layers, gains, strict=True)]
+    sizes = [math.prod(shape) for _, _, shape, _ in kernels]
+    z = jnp.split(draws.normal(key, (sum(sizes),)), np.cumsum(sizes)[:-1])
+    by_shape: dict[tuple[int, ...], list[int]] = {}
+    for i, (_, _, shape, _) in enumerate(kernels):
+        by_shape.setdefault(shape, []).append(i)
+    q_of = {}
+    for (n_rows, n_cols), idx in by_shape.items():
+        m = jnp.stack([z[i].reshape(max(n_rows, n_cols), min(n_rows, n_cols)) for i in idx])
+        q, r = jnp.linalg.qr(m)
+        q = q * jnp.sign(jnp.diagonal(r, axis1=-2, axis2=-1))[:, None, :]
+        q_of |= {i: (q[j].T if n_rows < n_cols else q[j]) for j, i in enumerate(idx)}
+    params: dict[str, Any] = {name: {"params": {}} for name in nets}
+    for i, (name, layer, shape, gain) in enumerate(kernels):
+        kernel = jnp.asarray(gain, jnp.float32) * q_of[i]
+        params[name]["params"][layer] = {"kernel": kernel, "bias": jnp.zeros(shape[1], jnp.float32)}
+    return params
 
 
 @pytree_dataclass

@@ -18,7 +18,7 @@ import numpy as np
 import optax
 
 from agents.device_eval import Rollout
-from agents.jax_policy import MLP, PolicySpec, RunningStats, init_stats, normalize, update_stats
+from agents.jax_policy import MLP, PolicySpec, RunningStats, init_networks, init_stats, normalize, update_stats
 from crazyflow_envs import core, draws
 from crazyflow_envs.policies import flatten_obs
 from sim.state import SimData
@@ -116,13 +116,10 @@ class PPO:
     def init(self, key: jax.Array, env_state: core.EnvState) -> PPOState:
         """Fresh networks, optimiser and statistics for an env state that has been reset."""
         obs = flatten_obs(core.observe(self.env_cfg, env_state), self.obs_keys)
-        k_actor, k_critic, key = jax.random.split(key, 3)
+        k_nets, key = jax.random.split(key)
         actor, critic = self._nets()
-        params = {
-            "actor": actor.init(k_actor, obs[:1]),
-            "critic": critic.init(k_critic, obs[:1]),
-            "log_std": jnp.full(4, self.cfg.log_std_init, jnp.float32),
-        }
+        params = init_networks(k_nets, {"actor": actor, "critic": critic}, obs.shape[1])
+        params["log_std"] = jnp.full(4, self.cfg.log_std_init, jnp.float32)
         obs_stats = update_stats(init_stats(obs.shape[1]), obs)
         return PPOState(
             params=params, opt_state=self._optimizer().init(params), obs_stats=obs_stats, ret_stats=init_stats(()),

@@ -1,4 +1,4 @@
-"""`jax.random` draws and the orthogonal initialiser, drawn along one flat axis: the same numbers, compiled faster.
+"""`jax.random` draws along one flat axis: the same numbers, compiled faster.
 
 XLA:CPU takes seconds to compile the threefry bit generator for an array whose last axis is short
 and not a multiple of the vector width: on the 2-core CPU a (256, 9) uniform took 9.5 s to compile
@@ -8,14 +8,12 @@ session"). JAX numbers the bits of a draw by the flat index of each element (wit
 (`tests/envs/test_draws.py`). Inside a larger jitted program XLA may fuse the arithmetic around the
 draw differently, so a trained run's numbers can change in the last bits (seed 0 of the ppo_jax
 ReachPos recipe: the same 458,752 steps to 95 %, 0.996 held-out success instead of 1.000).
-`orthogonal` is `jax.nn.initializers.orthogonal` on the flat normal draw: its (64, 4) and (64, 1)
-draws for the last layers of the PPO actor and critic are such slow shapes.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 
 import jax
 import jax.numpy as jnp
@@ -37,24 +35,3 @@ def normal(key: jax.Array, shape: Sequence[int], dtype: DTypeLike = jnp.float32)
     """`jax.random.normal(key, shape, dtype)`, bit for bit."""
     shape = tuple(shape)
     return jax.random.normal(key, (math.prod(shape),), dtype).reshape(shape)
-
-
-def orthogonal(scale: float = 1.0) -> Callable[..., jax.Array]:
-    """`jax.nn.initializers.orthogonal(scale)` (orthogonal columns along the last axis), bit for bit.
-
-    The initialiser's normal draw is `normal`'s; the QR step and the sign fix are JAX's
-    (`jax.random.orthogonal`).
-    """
-
-    def init(key: jax.Array, shape: Sequence[int], dtype: DTypeLike = jnp.float32) -> jax.Array:
-        shape = tuple(shape)
-        if len(shape) < 2:
-            raise ValueError(f"orthogonal initializer requires at least a 2D shape, got {shape}")
-        if 0 in shape:
-            return jnp.zeros(shape, dtype)
-        n_rows, n_cols = math.prod(shape[:-1]), shape[-1]
-        q, r = jnp.linalg.qr(normal(key, (max(n_rows, n_cols), min(n_rows, n_cols)), dtype))
-        q = q * jnp.sign(jnp.diagonal(r))[None, :]
-        return jnp.asarray(scale, dtype) * (q.T if n_rows < n_cols else q).reshape(shape)
-
-    return init

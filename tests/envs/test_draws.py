@@ -20,15 +20,3 @@ def test_bounds_broadcast_like_jax_random_inside_jit() -> None:
     ours, theirs = jax.jit(lambda k: (draws.uniform(k, *args), jax.random.uniform(k, *args)))(jax.random.key(0))
     assert jnp.array_equal(ours, theirs)
     assert bool(jnp.all((ours >= low) & (ours < high)))
-
-
-@pytest.mark.parametrize("shape", [(64, 4), (4, 64), (18, 64), (2, 3, 5)])
-def test_orthogonal_is_jax_orthogonal_inside_jit(shape: tuple[int, ...]) -> None:
-    ours, theirs = draws.orthogonal(0.01), jax.nn.initializers.orthogonal(0.01)
-    a, b = jax.jit(lambda k: (ours(k, shape), theirs(k, shape)))(jax.random.key(1))
-    assert a.shape == shape and jnp.array_equal(a, b)
-
-
-def test_orthogonal_needs_two_axes() -> None:
-    with pytest.raises(ValueError, match="at least a 2D shape"):
-        draws.orthogonal()(jax.random.key(0), (5,))

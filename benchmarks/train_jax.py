@@ -1,5 +1,7 @@
 """Wall time of `train.py agent=ppo_jax` and `agent=apg` to the success threshold: `python benchmarks/train_jax.py`.
 
+`--agents ppo` times the SB3 default (`python train.py`) the same way; columns its summary lacks read 0.
+
 Runs each agent's `train.py` in a fresh process into a temporary run folder with `record=false`,
 times the whole process and reads its summary.json. `--cache off` (the default) turns train.py's
 persistent JAX compilation cache off, so every run compiles everything; `--cache first-second`
@@ -55,7 +57,7 @@ def median_rows(rows: list[dict]) -> list[dict]:
         groups.setdefault((r["agent"], r["run"]), []).append(r)
     out = []
     for (agent, run), group in groups.items():
-        med = {c: statistics.median(r[c] or 0 for r in group) for c in COLUMNS}
+        med = {c: statistics.median(r.get(c) or 0 for r in group) for c in COLUMNS}
         loads = [r["load_1min"] for r in group]
         out.append({"agent": agent, "run": run, "seeds": [r["seed"] for r in group], **med,
                     "load": (min(loads), max(loads)), "device": group[0]["device"]})  # fmt: skip

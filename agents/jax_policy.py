@@ -59,33 +59,24 @@ def init_networks(key: jax.Array, nets: dict[str, MLP], in_dim: int) -> dict[str
 
     Each kernel is `jax.nn.initializers.orthogonal(gain)`'s construction: the QR factor of a normal
     matrix, its columns' signs fixed by R's diagonal, times sqrt(2) in hidden layers and the net's
-    `out_scale` in the last. All kernels come from one normal draw and one (batched) QR per kernel
-    shape, which XLA:CPU compiles in half the time of flax's per-layer init (one threefry draw and
-    one QR per layer; BENCHMARKS.md "Thirteenth session"). The numbers depend on `key` and on the
-    order of `nets` and their layers.
+    `out_scale` in the last. All kernels are cut from one normal draw: XLA:CPU compiles a threefry
+    program per draw, so flax's per-layer init compiled in twice the time (BENCHMARKS.md
+    "Thirteenth session"). The numbers depend on `key` and on the order of `nets` and their layers.
     """
     x = jnp.zeros((1, in_dim), jnp.float32)
-    trees = {name: jax.eval_shape(net.init, key, x) for name, net in nets.items()}  # traced only
     kernels = []  # (net name, layer name, kernel shape, gain) in draw order
     for name, net in nets.items():
-        layers = trees[name]["params"]
+        layers = jax.eval_shape(net.init, key, x)["params"]  # the layout only: traced, not run
         gains = [np.sqrt(2.0)] * len(net.hidden) + [net.out_scale]
         kernels += [(name, layer, layers[layer]["kernel"].shape, g) for layer, g in zip(layers, gains, strict=True)]
     sizes = [math.prod(shape) for _, _, shape, _ in kernels]
-    z = jnp.split(draws.normal(key, (sum(sizes),)), np.cumsum(sizes)[:-1])
-    by_shape: dict[tuple[int, ...], list[int]] = {}
-    for i, (_, _, shape, _) in enumerate(kernels):
-        by_shape.setdefault(shape, []).append(i)
-    q_of = {}
-    for (n_rows, n_cols), idx in by_shape.items():
-        m = jnp.stack([z[i].reshape(max(n_rows, n_cols), min(n_rows, n_cols)) for i in idx])
-        q, r = jnp.linalg.qr(m)
-        q = q * jnp.sign(jnp.diagonal(r, axis1=-2, axis2=-1))[:, None, :]
-        q_of |= {i: (q[j].T if n_rows < n_cols else q[j]) for j, i in enumerate(idx)}
+    normals = jnp.split(draws.normal(key, (sum(sizes),)), np.cumsum(sizes)[:-1])
     params: dict[str, Any] = {name: {"params": {}} for name in nets}
-    for i, (name, layer, shape, gain) in enumerate(kernels):
-        kernel = jnp.asarray(gain, jnp.float32) * q_of[i]
-        params[name]["params"][layer] = {"kernel": kernel, "bias": jnp.zeros(shape[1], jnp.float32)}
+    for z, (name, layer, (n_rows, n_cols), gain) in zip(normals, kernels, strict=True):
+        q, r = jnp.linalg.qr(z.reshape(max(n_rows, n_cols), min(n_rows, n_cols)))
+        q = q * jnp.sign(jnp.diagonal(r))[None, :]
+        kernel = jnp.asarray(gain, jnp.float32) * (q.T if n_rows < n_cols else q)
+        params[name]["params"][layer] = {"kernel": kernel, "bias": jnp.zeros(n_cols, jnp.float32)}
     return params
 
 

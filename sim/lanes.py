@@ -192,18 +192,24 @@ def _apply(pool: _Pool, eqn: Any, ins: list[np.ndarray]) -> list[np.ndarray]:  #
         return _loop(pool, params, ins)
     for key in _CALLS:
         if key in params:
-            body = params[key]
-            jaxpr, consts = (body.jaxpr, body.consts) if hasattr(body, "consts") else (body, ())
+            jaxpr, consts = _closed(params[key])
             return _evaluate(pool, jaxpr, [pool.constant(c) for c in consts], ins)
     raise NotImplementedError(f"sim.lanes.lane_form: no lane rule for the primitive {name!r}")
 
 
+def _closed(jaxpr: Any) -> tuple[Any, Sequence]:  # noqa: ANN401
+    """A sub-jaxpr parameter as (jaxpr, consts), whether it is closed or open."""
+    return (jaxpr.jaxpr, jaxpr.consts) if hasattr(jaxpr, "consts") else (jaxpr, ())
+
+
 def _loop(pool: _Pool, params: dict, ins: list[np.ndarray]) -> list[np.ndarray]:
     """A `scan` without inputs (a `fori_loop`) as a loop over the lanes of its carry."""
-    n_consts, n_carry = params["num_consts"], params["num_carry"]
-    if len(ins) != n_consts + n_carry or params["reverse"]:
+    # Counted from the body, not read from `num_consts`/`num_carry`: jax 0.11 dropped `num_consts`.
+    body, body_consts = _closed(params["jaxpr"])
+    n_carry = len(body.outvars)
+    if len(body.invars) != len(ins) or params.get("num_carry", n_carry) != n_carry or params.get("reverse", False):
         raise NotImplementedError("sim.lanes.lane_form: only a forward scan without xs (a fori_loop) has a lane rule")
-    body, consts, carry = params["jaxpr"], ins[:n_consts], ins[n_consts:]
+    consts, carry = ins[: len(ins) - n_carry], ins[len(ins) - n_carry :]
     shapes = [c.shape for c in carry]
 
     # Floating-point entries that are constants (a zero sum, a zero derivative) travel as lanes; the
@@ -221,7 +227,7 @@ def _loop(pool: _Pool, params: dict, ins: list[np.ndarray]) -> list[np.ndarray]:
             n = math.prod(shape)
             values.append(np.asarray([pool.put(x) for x in flat[at : at + n]], np.int64).reshape(shape))
             at += n
-        outs = _evaluate(pool, body.jaxpr, [pool.constant(c) for c in body.consts], [*consts, *values])
+        outs = _evaluate(pool, body, [pool.constant(c) for c in body_consts], [*consts, *values])
         return [carried(pool[i], like) for i, like in zip((i for out in outs for i in out.flat), init, strict=True)]
 
     final = jax.lax.fori_loop(0, params["length"], lambda _, flat: run(flat), init)

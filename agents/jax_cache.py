@@ -1,7 +1,9 @@
-"""The persistent JAX compilation cache train.py uses by default, one directory per host and JAX version.
+"""The JAX compile settings train.py applies: a persistent compilation cache, and no GPU autotuning.
 
 Set before JAX is imported, through JAX's own environment variables, so a user's setting wins:
-`JAX_COMPILATION_CACHE_DIR` picks another directory and `CRAZYFLOW_JAX_CACHE=off` turns it off.
+`JAX_COMPILATION_CACHE_DIR` picks another cache directory and `CRAZYFLOW_JAX_CACHE=off` turns the
+cache off; `XLA_FLAGS` with its own `--xla_gpu_autotune_level` (or `CRAZYFLOW_GPU_AUTOTUNE=on`)
+keeps XLA's autotuning.
 """
 
 from __future__ import annotations
@@ -14,6 +16,8 @@ from pathlib import Path
 
 #: Environment variable that turns the cache off when set to "off" (or "0", "false").
 SWITCH = "CRAZYFLOW_JAX_CACHE"
+#: Environment variable that keeps XLA's GPU autotuning when set to "on" (or "1", "true").
+AUTOTUNE_SWITCH = "CRAZYFLOW_GPU_AUTOTUNE"
 
 
 def host_key() -> str:
@@ -44,3 +48,19 @@ def configure_compilation_cache() -> Path | None:
     # Every compile of a training run takes a second or more on a CPU; smaller ones are not worth a file.
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
     return Path(os.environ["JAX_COMPILATION_CACHE_DIR"])
+
+
+def configure_gpu_autotune() -> bool:
+    """Turn XLA's GPU autotuning off (`--xla_gpu_autotune_level=0`) unless the user chose; whether it is off.
+
+    Autotuning times candidate kernels for each matrix product while compiling. For the agents'
+    small networks it took 2.2 s of a 7.8 s first iteration on an H100 and changed the training
+    rate by 0-6 % (BENCHMARKS.md, "Fourteenth session"). It only picks which kernel computes a product
+    (results agree to rounding). Long runs of
+    large networks may want it back: `CRAZYFLOW_GPU_AUTOTUNE=on`. No effect on a CPU.
+    """
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_gpu_autotune_level" in flags or os.environ.get(AUTOTUNE_SWITCH, "").lower() in ("on", "1", "true"):
+        return False
+    os.environ["XLA_FLAGS"] = f"{flags} --xla_gpu_autotune_level=0".strip()
+    return True

@@ -82,8 +82,8 @@ class _Run:
         self.eval_s = 0.0  # time spent evaluating, waiting for the warm-up included
         self._evaluator: Any = None
         self._warmup_error: Exception | None = None
-        # Build the evaluation env (and compile its rollout, unless training compiles that one) in
-        # the background while the learner compiles: XLA releases the GIL.
+        # Build the evaluation env (and compile its rollout, unless training compiles that one) and
+        # import the plot's matplotlib in the background while the learner compiles: XLA releases the GIL.
         self._warmup = threading.Thread(target=self._warm_up_evaluation, args=(state,), daemon=True)
         self._warmup.start()
         self.tb = ScalarWriter(run_dir / "tb" / RUN_LOG)
@@ -95,6 +95,7 @@ class _Run:
                 self.rollout, self.spec.obs_keys, s.env.id, s.eval_episodes, s.seed + EVAL_SEED_OFFSET, s.env.kwargs
             )
             self._evaluator.compile(state)
+            import matplotlib.figure  # noqa: F401, PLC0415  (the learning curve's import, ~0.6 s, off the critical path)
         except Exception as e:  # re-raised by the first evaluation, where it can be reported
             self._warmup_error = e
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import jax
@@ -250,8 +251,13 @@ class PPO:
         """
         rollout, update = jax.jit(self.rollout), jax.jit(self.update)
         learn, deterministic = np.bool_(True), np.bool_(False)
+        compiled = False
 
         def iteration(state: PPOState, default_sim: SimData) -> tuple[PPOState, dict[str, jax.Array]]:
+            nonlocal compiled
+            if not compiled:
+                compile_chain(rollout, update, state, default_sim, learn)
+                compiled = True
             return update(*rollout(state, default_sim, learn))
 
         def evaluation(state: PPOState, env_state: core.EnvState, obs: jax.Array, default_sim: SimData) -> tuple:
@@ -267,6 +273,27 @@ class PPO:
     def actor_params(self, state: PPOState) -> tuple[Any, RunningStats]:
         """(actor parameters, observation statistics) for the deterministic policy."""
         return state.params["actor"], state.obs_stats
+
+
+def compile_chain(first: Any, second: Any, *args: Any) -> None:  # noqa: ANN401
+    """Compile the jitted `first` for `args` and the jitted `second` for `first`'s outputs, both at once.
+
+    XLA's compiler releases the GIL, so `second` compiles in a thread beside `first` instead of
+    after its first call; both executables land in jit's caches, and `second(*first(*args))`
+    then compiles nothing (BENCHMARKS.md, "Fourteenth session").
+    """
+    lowered = first.trace(*args).lower()
+    devices = {d for x in jax.tree.leaves(args) if isinstance(x, jax.Array) for d in x.devices()}
+    if len(devices) != 1:  # outputs laid out by XLA's sharding propagation: compiled on first call instead
+        lowered.compile()
+        return
+    # `first`'s outputs as `second` will receive them: committed to that one device.
+    on_device = jax.sharding.SingleDeviceSharding(devices.pop())
+    outs = jax.tree.map(lambda o: jax.ShapeDtypeStruct(o.shape, o.dtype, sharding=on_device), lowered.out_info)
+    with ThreadPoolExecutor(1) as pool:
+        beside = pool.submit(lambda: second.trace(*outs).lower().compile())
+        lowered.compile()
+        beside.result()
 
 
 def _gauss_logp(x: jax.Array, mean: jax.Array, log_std: jax.Array) -> jax.Array:

@@ -1,0 +1,72 @@
+"""train.py's JAX settings (`agents.jax_cache`) and the PPO trainer's concurrent compile (`compile_chain`)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import pytest
+
+from agents import jax_cache
+from agents.ppo_jax import compile_chain
+
+
+@pytest.fixture
+def clean_env(monkeypatch: pytest.MonkeyPatch, tmp_path) -> pytest.MonkeyPatch:  # noqa: ANN001
+    for name in ("XLA_FLAGS", jax_cache.AUTOTUNE_SWITCH, jax_cache.SWITCH, "JAX_COMPILATION_CACHE_DIR"):
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    return monkeypatch
+
+
+def test_gpu_autotune_is_turned_off_and_other_flags_kept(clean_env: pytest.MonkeyPatch) -> None:
+    clean_env.setenv("XLA_FLAGS", "--xla_force_host_platform_device_count=2")
+    assert jax_cache.configure_gpu_autotune()
+    assert jax_cache.os.environ["XLA_FLAGS"].split() == [
+        "--xla_force_host_platform_device_count=2", "--xla_gpu_autotune_level=0"
+    ]  # fmt: skip
+
+
+@pytest.mark.parametrize("setting", [("XLA_FLAGS", "--xla_gpu_autotune_level=4"), (jax_cache.AUTOTUNE_SWITCH, "on")])
+def test_a_users_autotune_choice_wins(clean_env: pytest.MonkeyPatch, setting: tuple[str, str]) -> None:
+    clean_env.setenv(*setting)
+    assert not jax_cache.configure_gpu_autotune()
+    assert jax_cache.os.environ.get("XLA_FLAGS", "") in ("", "--xla_gpu_autotune_level=4")
+
+
+def test_compilation_cache_is_in_the_users_cache_dir_with_an_off_switch(
+    clean_env: pytest.MonkeyPatch, tmp_path
+) -> None:  # noqa: ANN001
+    got = jax_cache.configure_compilation_cache()
+    assert got == tmp_path / "crazyflow_envs" / "jax" / jax_cache.host_key()
+    clean_env.delenv("JAX_COMPILATION_CACHE_DIR")
+    clean_env.setenv(jax_cache.SWITCH, "off")
+    assert jax_cache.configure_compilation_cache() is None
+    assert "JAX_COMPILATION_CACHE_DIR" not in jax_cache.os.environ
+
+
+def _first(x: jax.Array, k: float) -> tuple:
+    return jnp.sin(x) * k, {"y": x.sum()}
+
+
+def _second(a: jax.Array, b: dict) -> jax.Array:
+    return a.mean() + b["y"]
+
+
+def test_compile_chain_compiles_each_program_once(caplog: pytest.LogCaptureFixture) -> None:
+    first, second = jax.jit(_first), jax.jit(_second)
+    x = jax.device_put(jnp.arange(6.0).reshape(2, 3), jax.devices()[0])
+
+    def compiled() -> list[str]:
+        msgs = (r.getMessage() for r in caplog.records)
+        return sorted(m.split()[4] for m in msgs if m.startswith("Finished XLA compilation"))
+
+    jax.config.update("jax_log_compiles", True)  # not `jax.log_compiles()`: that one is the calling thread's
+    try:
+        with caplog.at_level("WARNING"):
+            compile_chain(first, second, x, 2.0)
+            assert compiled() == ["jit(_first)", "jit(_second)"]
+            out = second(*first(x, 2.0))  # what the trainer calls next: nothing left to compile
+            assert compiled() == ["jit(_first)", "jit(_second)"]
+    finally:
+        jax.config.update("jax_log_compiles", False)
+    assert float(out) == pytest.approx(float(jnp.mean(jnp.sin(x) * 2.0) + x.sum()))

@@ -60,7 +60,7 @@ def median_rows(rows: list[dict]) -> list[dict]:
         med = {c: statistics.median(r.get(c) or 0 for r in group) for c in COLUMNS}
         loads = [r["load_1min"] for r in group]
         out.append({"agent": agent, "run": run, "seeds": [r["seed"] for r in group], **med,
-                    "load": (min(loads), max(loads)), "device": group[0]["device"]})  # fmt: skip
+                    "load": (min(loads), max(loads)), "device": group[0].get("device", "-")})  # fmt: skip
     return out
 
 

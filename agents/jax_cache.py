@@ -53,11 +53,11 @@ def configure_compilation_cache() -> Path | None:
 def configure_gpu_autotune() -> bool:
     """Turn XLA's GPU autotuning off (`--xla_gpu_autotune_level=0`) unless the user chose; whether it is off.
 
-    Autotuning times candidate kernels for each matrix product while compiling. For the agents'
-    small networks it took 2.2 s of a 7.8 s first iteration on an H100 and changed the training
-    rate by 0-6 % (BENCHMARKS.md, "Fourteenth session"). It only picks which kernel computes a product
-    (results agree to rounding). Long runs of
-    large networks may want it back: `CRAZYFLOW_GPU_AUTOTUNE=on`. No effect on a CPU.
+    Autotuning times candidate kernels for each matrix product while compiling; it only picks
+    which kernel computes a product (results agree to rounding). For the agents' small networks it
+    took 2.2 s of a 7.8 s first iteration on an H100 and changed the training rate by 0-6 %
+    (BENCHMARKS.md, "Fourteenth session"). Long runs of large networks may want it back:
+    `CRAZYFLOW_GPU_AUTOTUNE=on`. No effect on a CPU.
     """
     flags = os.environ.get("XLA_FLAGS", "")
     if "xla_gpu_autotune_level" in flags or os.environ.get(AUTOTUNE_SWITCH, "").lower() in ("on", "1", "true"):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 import pytest
@@ -11,7 +13,7 @@ from agents.ppo_jax import compile_chain
 
 
 @pytest.fixture
-def clean_env(monkeypatch: pytest.MonkeyPatch, tmp_path) -> pytest.MonkeyPatch:  # noqa: ANN001
+def clean_env(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> pytest.MonkeyPatch:
     for name in ("XLA_FLAGS", jax_cache.AUTOTUNE_SWITCH, jax_cache.SWITCH, "JAX_COMPILATION_CACHE_DIR"):
         monkeypatch.delenv(name, raising=False)
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
@@ -26,16 +28,21 @@ def test_gpu_autotune_is_turned_off_and_other_flags_kept(clean_env: pytest.Monke
     ]  # fmt: skip
 
 
-@pytest.mark.parametrize("setting", [("XLA_FLAGS", "--xla_gpu_autotune_level=4"), (jax_cache.AUTOTUNE_SWITCH, "on")])
-def test_a_users_autotune_choice_wins(clean_env: pytest.MonkeyPatch, setting: tuple[str, str]) -> None:
-    clean_env.setenv(*setting)
+def test_a_users_autotune_flag_wins(clean_env: pytest.MonkeyPatch) -> None:
+    clean_env.setenv("XLA_FLAGS", "--xla_gpu_autotune_level=4")
     assert not jax_cache.configure_gpu_autotune()
-    assert jax_cache.os.environ.get("XLA_FLAGS", "") in ("", "--xla_gpu_autotune_level=4")
+    assert jax_cache.os.environ["XLA_FLAGS"] == "--xla_gpu_autotune_level=4"
+
+
+def test_the_autotune_switch_keeps_xla_flags_untouched(clean_env: pytest.MonkeyPatch) -> None:
+    clean_env.setenv(jax_cache.AUTOTUNE_SWITCH, "on")
+    assert not jax_cache.configure_gpu_autotune()
+    assert "XLA_FLAGS" not in jax_cache.os.environ
 
 
 def test_compilation_cache_is_in_the_users_cache_dir_with_an_off_switch(
-    clean_env: pytest.MonkeyPatch, tmp_path
-) -> None:  # noqa: ANN001
+    clean_env: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
     got = jax_cache.configure_compilation_cache()
     assert got == tmp_path / "crazyflow_envs" / "jax" / jax_cache.host_key()
     clean_env.delenv("JAX_COMPILATION_CACHE_DIR")

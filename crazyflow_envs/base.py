@@ -20,6 +20,7 @@ from crazyflow_envs.tasks.task import Task, base_obs_space
 from sim import Control, Dynamics
 from sim import randomize as sim_randomize
 from sim.models import dynamics_model
+from sim.state import on_device
 
 _RANDOMIZERS = {
     "mass": sim_randomize.randomize_mass,
@@ -191,7 +192,7 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
             if k.endswith("_min") and k[:-4] + "_max" in out and np.any(out[k] > out[k[:-4] + "_max"]):
                 raise ValueError(f"{what}: {k}={out[k]} exceeds {k[:-4]}_max={out[k[:-4] + '_max']}")
         dtype = self.sim.data.states.pos.dtype
-        return {k: jnp.asarray(v, dtype) for k, v in out.items()}
+        return {k: on_device(np.asarray(v, dtype)) for k, v in out.items()}
 
     # Gymnasium API ------------------------------------------------------------------------------
 

@@ -157,6 +157,11 @@ FIELD_SOURCES = {  # SimParams field -> key in drones.toml (public: sim.sysid an
 }
 
 
+def float_dtype() -> np.dtype:
+    """The simulator's float type: float32, or float64 when x64 is enabled (no program compiled to find out)."""
+    return jax.dtypes.canonicalize_dtype(np.float64)
+
+
 def make_params(
     drone: str, dynamics: Dynamics | str, n_worlds: int, n_drones: int, device: jax.Device | None = None
 ) -> SimParams:
@@ -166,7 +171,7 @@ def make_params(
 
 def params_from_table(raw: dict[str, Any], n_worlds: int, n_drones: int, device: jax.Device | None = None) -> SimParams:
     """`SimParams` from a merged parameter table (`drone_model_params`, or a drone file), tiled."""
-    dtype = jnp.zeros(()).dtype  # float32, or float64 when x64 is enabled
+    dtype = float_dtype()
 
     def tile(value: Any) -> np.ndarray:  # noqa: ANN401
         arr = np.atleast_1d(np.asarray(value, dtype=np.float64))

@@ -24,7 +24,7 @@ from sim.config import (
 )
 from sim.controllers import controller_model
 from sim.models import check_dynamics, dynamics_model, used_stages
-from sim.params import check_drone, make_params
+from sim.params import check_drone, float_dtype, make_params
 from sim.sharding import place, select_devices, shard_plan
 from sim.stages import (
     StageFn,
@@ -129,7 +129,7 @@ class Sim:
                 f"got {getattr(self.dynamics, 'value', self.dynamics)!r}"
             )
         self._freq = check_freq(freq, "freq")
-        if self._freq > MAX_FLOAT32_FREQ and jnp.zeros(()).dtype != jnp.float64:
+        if self._freq > MAX_FLOAT32_FREQ and float_dtype() != np.float64:
             raise ConfigError(f"freq={self._freq} Hz > {MAX_FLOAT32_FREQ} Hz needs float64 (jax_enable_x64)")
         self.state_freq = check_freq(state_freq, "state_freq")
         self.attitude_freq = check_freq(attitude_freq, "attitude_freq")
@@ -158,7 +158,7 @@ class Sim:
     # Construction -------------------------------------------------------------------------------
 
     def _make_data(self, rng_key: int | jax.Array) -> SimData:
-        w, d, dtype = self._n_worlds, self._n_drones, jnp.zeros(()).dtype
+        w, d, dtype = self._n_worlds, self._n_drones, float_dtype()
         return SimData(
             states=make_state(w, d, dtype),
             states_deriv=make_state_deriv(w, d, dtype),

@@ -139,9 +139,17 @@ def grid_positions(n_drones: int, spacing: float = 1.0) -> np.ndarray:
     return np.concatenate([xy, np.zeros((n_drones, 1))], axis=-1)
 
 
+def on_device(x: np.ndarray) -> jax.Array:
+    """A host array on the default device, compiling nothing.
+
+    Outside `jit`, `jnp.asarray`, `jnp.zeros` and `.at[].set` compile a small program per shape
+    (tens of ms each on a GPU); `jax.device_put` compiles none.
+    """
+    return jax.device_put(np.asarray(x))
+
+
 def _zeros(shape: tuple[int, ...], dtype: jnp.dtype) -> jax.Array:
-    """`jnp.zeros` made on the host: outside `jit`, jnp.zeros and `.at[].set` compile a program each."""
-    return jnp.asarray(np.zeros(shape, dtype))
+    return on_device(np.zeros(shape, dtype))
 
 
 def make_state(n_worlds: int, n_drones: int, dtype: jnp.dtype) -> SimState:
@@ -151,8 +159,8 @@ def make_state(n_worlds: int, n_drones: int, dtype: jnp.dtype) -> SimState:
     quat = np.zeros((n_worlds, n_drones, 4), dtype)
     quat[..., 3] = 1.0
     return SimState(
-        pos=jnp.asarray(pos),
-        quat=jnp.asarray(quat),
+        pos=on_device(pos),
+        quat=on_device(quat),
         vel=zeros3,
         ang_vel=zeros3,
         rotor_vel=_zeros((n_worlds, n_drones, 4), dtype),
@@ -173,7 +181,7 @@ def make_controls(stages: tuple[Control, ...], n_worlds: int, n_drones: int, dty
     def z(k: int) -> jax.Array:
         return _zeros((n_worlds, n_drones, k), dtype)
 
-    never = jnp.asarray(np.full((n_worlds, 1), -1, np.int32))
+    never = on_device(np.full((n_worlds, 1), -1, np.int32))
     out = {}
     if Control.state in stages:
         out["state"] = StateControl(staged_cmd=z(13), cmd=z(13), steps=never, pos_err_i=z(3))
@@ -247,7 +255,7 @@ def make_core(freq: int, n_worlds: int, n_drones: int, rng_key: int | jax.Array)
     return SimCore(
         steps=_zeros((n_worlds, 1), np.int32),
         rng_key=key,
-        mjx_synced=jnp.asarray(np.False_),
+        mjx_synced=on_device(np.False_),
         freq=freq,
         n_worlds=n_worlds,
         n_drones=n_drones,

@@ -34,7 +34,7 @@ import numpy as np
 
 from sim.config import Control, Dynamics
 from sim.drone_file import DroneFile
-from sim.params import FIELD_SOURCES, SimParams, derive_params, params_from_table, params_to_table
+from sim.params import FIELD_SOURCES, SimParams, derive_params, float_dtype, params_from_table, params_to_table
 from sim.rotation import quat_multiply
 from sim.sim import Sim
 from sim.state import SimData, stage_command
@@ -186,7 +186,7 @@ def make_windows(
             f"{warmup} + {horizon} samples; fly longer or shorten the horizon"
         )
     idx = starts[:, None] + np.arange(-warmup, horizon + 1)[None, :]
-    f32 = jnp.zeros(()).dtype
+    f32 = float_dtype()
 
     def take(a: np.ndarray, index: np.ndarray) -> jax.Array:
         return jnp.asarray(a[index], f32)

@@ -8,6 +8,7 @@ Python only loops over iterations to show progress, evaluate on held-out seeds a
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import threading
@@ -95,9 +96,12 @@ class _Run:
                 self.rollout, self.spec.obs_keys, s.env.id, s.eval_episodes, s.seed + EVAL_SEED_OFFSET, s.env.kwargs
             )
             self._evaluator.compile(state)
-            import matplotlib.figure  # noqa: F401, PLC0415  (the learning curve's import, ~0.6 s, off the critical path)
         except Exception as e:  # re-raised by the first evaluation, where it can be reported
             self._warmup_error = e
+        # The learning curve's import (~0.6 s), off the critical path; a missing matplotlib is
+        # reported by the plot itself, not as an evaluation error.
+        with contextlib.suppress(ImportError):
+            import matplotlib.figure  # noqa: F401, PLC0415
 
     def evaluate(self, state: Any, env_steps: int) -> dict[str, Any]:  # noqa: ANN401
         """Evaluate on the held-out seed (on the env's device), append to evaluations.json."""

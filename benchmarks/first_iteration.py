@@ -26,12 +26,10 @@ from agents.jax_cache import configure_gpu_autotune  # noqa: E402
 
 configure_gpu_autotune()  # as train.py does; CRAZYFLOW_GPU_AUTOTUNE=on keeps XLA's autotuning
 import jax  # noqa: E402
-from hydra import compose, initialize_config_dir  # noqa: E402
-from omegaconf import OmegaConf  # noqa: E402
 
 import agents.ppo_jax  # noqa: E402
-import train  # noqa: E402, F401  (registers the structured configs with Hydra)
 from agents.jax_training import make_learner  # noqa: E402
+from benchmarks.ppo_jax_compile import ppo_jax_settings  # noqa: E402
 
 
 def main() -> int:
@@ -42,9 +40,7 @@ def main() -> int:
     args = parser.parse_args()
     if args.sequential:
         agents.ppo_jax.compile_chain = lambda *_: None
-    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
-        cfg = compose(config_name="train", overrides=["agent=ppo_jax", f"seed={args.seed}", *args.overrides])
-    settings = OmegaConf.to_object(cfg)
+    settings = ppo_jax_settings(args.seed, args.overrides)
     learner, env = make_learner(settings)
     state = jax.jit(learner.init)(jax.random.key(settings.seed), env.state)
     iteration, _ = learner.programs()

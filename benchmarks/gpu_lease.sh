@@ -14,7 +14,7 @@
 set -u
 if [ "${1:-}" = prepare ]; then
   set -e
-  printf '/.whl/\n/.peer/\n/.base/\n' >> .git/info/exclude
+  grep -qx '/.whl/' .git/info/exclude || printf '/.whl/\n/.peer/\n/.base/\n' >> .git/info/exclude
   mkdir -p .whl .peer .base
   # The card's image has JAX, PyTorch, NumPy, SciPy, Pillow, PyYAML and tqdm; the rest travels (~57 MB).
   for p in absl-py array-api-compat array-api-extra cloudpickle contourpy crazyflow==0.4.0 \

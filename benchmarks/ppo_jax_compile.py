@@ -33,6 +33,7 @@ from omegaconf import OmegaConf  # noqa: E402
 
 import train  # noqa: E402, F401  (registers the structured configs with Hydra)
 from agents import device_eval  # noqa: E402
+from agents.config import TrainSettings  # noqa: E402
 from agents.jax_training import EVAL_SEED_OFFSET, make_learner  # noqa: E402
 from crazyflow_envs import core  # noqa: E402
 
@@ -65,14 +66,19 @@ def digest(tree: object) -> str:
     return h.hexdigest()[:16]
 
 
+def ppo_jax_settings(seed: int, overrides: list[str]) -> TrainSettings:
+    """`train.py agent=ppo_jax seed=SEED OVERRIDES...`'s settings, composed as Hydra does."""
+    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
+        cfg = compose(config_name="train", overrides=["agent=ppo_jax", f"seed={seed}", *overrides])
+    return OmegaConf.to_object(cfg)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("overrides", nargs="*", help="Hydra overrides (after --)")
     args = parser.parse_args()
-    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
-        cfg = compose(config_name="train", overrides=["agent=ppo_jax", f"seed={args.seed}", *args.overrides])
-    settings = OmegaConf.to_object(cfg)
+    settings = ppo_jax_settings(args.seed, args.overrides)
     learner, env = make_learner(settings)  # compiles the reset through the env; timed again below
     rows = []
     reset = core.compiled_reset(core.reset_worlds, core.observe, env.cfg)

@@ -136,14 +136,25 @@ class _Pool(list):
         return self.value(arr.shape, lambda idx: arr[idx])
 
 
+@functools.cache
+def _host() -> jax.Device | None:
+    """The CPU device that folds constants (None where JAX_PLATFORMS leaves no CPU: the default device)."""
+    try:
+        return jax.devices("cpu")[0]
+    except RuntimeError:
+        return None
+
+
 def _bind(prim: Any, params: dict, entries: Sequence[Any]) -> Any:  # noqa: ANN401
     """`prim` on one entry per operand: lanes (JAX arrays) or constants (NumPy), broadcast to the lanes' shape.
 
-    An operation on constants alone is folded here, at trace time.
+    An operation on constants alone is folded here, at trace time, on the CPU: on a GPU each fold
+    would be a transfer there and back, and each new kind of fold a program compiled for the card
+    (about 1 s of the fused kernel's trace on an H100; BENCHMARKS.md, "Fifteenth session").
     """
     if not any(isinstance(e, jax.Array) for e in entries):
-        with jax.ensure_compile_time_eval():
-            return np.asarray(prim.bind(*(jnp.asarray(e) for e in entries), **params))[()]
+        with jax.ensure_compile_time_eval(), jax.default_device(_host()):
+            return np.asarray(prim.bind(*(jax.device_put(e, _host()) for e in entries), **params))[()]
     shape = max((np.shape(e) for e in entries), key=len)
     return prim.bind(*(e if np.shape(e) == shape else jax.lax.broadcast(e, shape) for e in entries), **params)
 

@@ -362,8 +362,12 @@ def masked_step(cfg: EnvConfig, state: EnvState, default_sim: SimData, action: j
     return new, (*out, info_mask(cfg, state, out))
 
 
+@functools.partial(jax.jit, static_argnums=0)
 def init_state(cfg: EnvConfig, sim: SimData, ranges: Ranges) -> EnvState:
-    """Env state of a fresh sim before the first reset."""
+    """Env state of a fresh sim before the first reset.
+
+    One program: its zeros built eagerly compiled one small program each (about 0.4 s on a GPU).
+    """
     w = sim.core.n_worlds
     return EnvState(
         sim=sim,

@@ -24,7 +24,7 @@ from omegaconf.errors import OmegaConfBaseException
 
 from agents import interrupt, runs
 from agents.config import JAX_AGENTS, TrainSettings, register_configs
-from agents.jax_cache import configure_compilation_cache, configure_gpu_autotune
+from agents.jax_cache import configure_compilation_cache, configure_gpu_autotune, configure_gpu_memory
 
 register_configs()
 # Hydra logs at INFO; JAX's backend probing ("Unable to initialize backend 'tpu'") is no news to a user.
@@ -148,6 +148,7 @@ if __name__ == "__main__":
     interrupt.install()
     configure_compilation_cache()  # before JAX is imported
     configure_gpu_autotune()
+    configure_gpu_memory()
     atexit.register(_exit_without_teardown)  # before JAX, torch and rerun register theirs: runs after them
     full_errors = bool(os.environ.get("HYDRA_FULL_ERROR"))
     os.environ["HYDRA_FULL_ERROR"] = "1"  # Hydra raises its errors (below: one line) instead of printing them

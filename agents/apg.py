@@ -156,8 +156,13 @@ class APG:
         }
         return APGState(params, opt_state, stats, env, key), metrics
 
-    def programs(self) -> tuple[Callable, Rollout]:
-        """(iteration, evaluation rollout) as the trainer runs them: the jitted iteration, the policy's own rollout."""
+    def programs(self, on_lowered: Callable[[], None] = lambda: None) -> tuple[Callable, Rollout]:
+        """(iteration, evaluation rollout) as the trainer runs them: the jitted iteration, the policy's own rollout.
+
+        `on_lowered` is called at once: the evaluation's rollout is a program of its own, which
+        may compile beside the iteration's.
+        """
+        on_lowered()
         return jax.jit(self.iteration), policy_rollout(self._spec(), self.actor_params, self.env_cfg)
 
     def actor_params(self, state: APGState) -> tuple[Any, RunningStats]:

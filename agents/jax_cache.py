@@ -1,9 +1,9 @@
-"""The JAX compile settings train.py applies: a persistent compilation cache, and no GPU autotuning.
+"""The JAX settings train.py applies: a persistent compilation cache, no GPU autotuning, no GPU preallocation.
 
 Set before JAX is imported, through JAX's own environment variables, so a user's setting wins:
 `JAX_COMPILATION_CACHE_DIR` picks another cache directory and `CRAZYFLOW_JAX_CACHE=off` turns the
 cache off; `XLA_FLAGS` with its own `--xla_gpu_autotune_level` (or `CRAZYFLOW_GPU_AUTOTUNE=on`)
-keeps XLA's autotuning.
+keeps XLA's autotuning; `XLA_PYTHON_CLIENT_PREALLOCATE=true` keeps JAX's preallocation.
 """
 
 from __future__ import annotations
@@ -63,4 +63,18 @@ def configure_gpu_autotune() -> bool:
     if "xla_gpu_autotune_level" in flags or os.environ.get(AUTOTUNE_SWITCH, "").lower() in ("on", "1", "true"):
         return False
     os.environ["XLA_FLAGS"] = f"{flags} --xla_gpu_autotune_level=0".strip()
+    return True
+
+
+def configure_gpu_memory() -> bool:
+    """Allocate GPU memory as needed instead of JAX's 75 % of the card up front, unless the user chose; whether set.
+
+    Reserving 75 % of an H200 (105 GB) took 1.5-2 s of every training process's start, and the
+    training ran at the same speed without it (BENCHMARKS.md, "Fifteenth session"); other
+    processes can share the card too. `XLA_PYTHON_CLIENT_PREALLOCATE=true` keeps the reservation.
+    No effect on a CPU.
+    """
+    if "XLA_PYTHON_CLIENT_PREALLOCATE" in os.environ:
+        return False
+    os.environ["XLA_PYTHON_CLIENT_PREALLOCATE"] = "false"
     return True

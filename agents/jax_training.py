@@ -73,7 +73,7 @@ class _Run:
 
     def __init__(
         self, settings: TrainSettings, run_dir: Path, learner: Any, obs_dim: int, state: Any,  # noqa: ANN401
-        history: list[dict[str, Any]], rollout: Rollout,
+        history: list[dict[str, Any]], rollout: Rollout, lowered: threading.Event,
     ) -> None:  # fmt: skip
         self.settings, self.run_dir, self.learner, self.rollout = settings, run_dir, learner, rollout
         self.spec = learner.spec(obs_dim)
@@ -84,13 +84,17 @@ class _Run:
         self._evaluator: Any = None
         self._warmup_error: Exception | None = None
         # Build the evaluation env (and compile its rollout, unless training compiles that one) and
-        # import the plot's matplotlib in the background while the learner compiles: XLA releases the GIL.
+        # import the plot's matplotlib in the background while the learner compiles: XLA releases the
+        # GIL. The thread waits for `lowered` (the learner's first program traced): Python beside
+        # the trace would only slow it down.
+        self._lowered = lowered
         self._warmup = threading.Thread(target=self._warm_up_evaluation, args=(state,), daemon=True)
         self._warmup.start()
         self.tb = ScalarWriter(run_dir / "tb" / RUN_LOG)
 
     def _warm_up_evaluation(self, state: Any) -> None:  # noqa: ANN401
         s = self.settings
+        self._lowered.wait()
         try:
             self._evaluator = make_device_evaluator(
                 self.rollout, self.spec.obs_keys, s.env.id, s.eval_episodes, s.seed + EVAL_SEED_OFFSET, s.env.kwargs
@@ -106,6 +110,7 @@ class _Run:
     def evaluate(self, state: Any, env_steps: int) -> dict[str, Any]:  # noqa: ANN401
         """Evaluate on the held-out seed (on the env's device), append to evaluations.json."""
         t0 = time.perf_counter()
+        self._lowered.set()
         self._warmup.join()
         if self._warmup_error is not None:
             raise self._warmup_error
@@ -122,6 +127,7 @@ class _Run:
 
     def close(self) -> None:
         """Wait for the evaluation warm-up (no thread may be compiling when the process exits); close the log."""
+        self._lowered.set()
         self._warmup.join()
         self.tb.close()
 
@@ -193,8 +199,9 @@ def train_jax(settings: TrainSettings, run_dir: Path) -> dict[str, Any]:
     if previous is not None and (previous / "evaluations.json").exists():
         history = [h for h in json.loads((previous / "evaluations.json").read_text()) if h["env_steps"] <= steps]
     obs_dim = int(sum(s.shape[0] for s in env.single_observation_space.spaces.values()))
-    iteration, rollout = learner.programs()
-    run = _Run(settings, run_dir, learner, obs_dim, state, history, rollout)
+    lowered = threading.Event()
+    iteration, rollout = learner.programs(on_lowered=lowered.set)
+    run = _Run(settings, run_dir, learner, obs_dim, state, history, rollout, lowered)
     default_sim = env.sim.default_data
     per_iter, start_steps = learner.steps_per_iteration, steps
     bar = Progress(settings.agent.total_timesteps, steps, settings.agent.name)

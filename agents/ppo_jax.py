@@ -242,12 +242,13 @@ class PPO:
         """Collect `n_steps` steps in every env, compute GAE and run the epochs of minibatch updates."""
         return self.update(*self.rollout(state, default_sim, jnp.bool_(True)))
 
-    def programs(self) -> tuple[Callable, Rollout]:
+    def programs(self, on_lowered: Callable[[], None] = lambda: None) -> tuple[Callable, Rollout]:
         """(iteration, evaluation rollout) as the trainer runs them, both on one jitted `rollout`.
 
         The iteration is two programs, the rollout and the update, so that the evaluation
         (`agents.device_eval`) runs the training's compiled rollout instead of compiling the env
-        step a second time.
+        step a second time. `on_lowered` is called once, when the first call has traced the
+        rollout and XLA starts compiling it: work started then runs beside the compile.
         """
         rollout, update = jax.jit(self.rollout), jax.jit(self.update)
         learn, deterministic = np.bool_(True), np.bool_(False)
@@ -256,7 +257,7 @@ class PPO:
         def iteration(state: PPOState, default_sim: SimData) -> tuple[PPOState, dict[str, jax.Array]]:
             nonlocal compiled
             if not compiled:
-                compile_chain(rollout, update, state, default_sim, learn)
+                compile_chain(rollout, update, state, default_sim, learn, on_lowered=on_lowered)
                 compiled = True
             return update(*rollout(state, default_sim, learn))
 
@@ -275,14 +276,16 @@ class PPO:
         return state.params["actor"], state.obs_stats
 
 
-def compile_chain(first: Any, second: Any, *args: Any) -> None:  # noqa: ANN401
+def compile_chain(first: Any, second: Any, *args: Any, on_lowered: Callable[[], None] = lambda: None) -> None:  # noqa: ANN401
     """Compile the jitted `first` for `args` and the jitted `second` for `first`'s outputs, both at once.
 
     XLA's compiler releases the GIL, so `second` compiles in a thread beside `first` instead of
     after its first call; both executables land in jit's caches, and `second(*first(*args))`
-    then compiles nothing (BENCHMARKS.md, "Fourteenth session").
+    then compiles nothing (BENCHMARKS.md, "Fourteenth session"). `on_lowered()` runs once `first`
+    is traced and lowered, before XLA compiles it.
     """
     lowered = first.trace(*args).lower()
+    on_lowered()
     devices = {d for x in jax.tree.leaves(args) if isinstance(x, jax.Array) for d in x.devices()}
     if len(devices) != 1:  # outputs laid out by XLA's sharding propagation: compiled on first call instead
         lowered.compile()

@@ -22,9 +22,10 @@ os.environ["CRAZYFLOW_JAX_CACHE"] = "off"
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from agents.jax_cache import configure_gpu_autotune  # noqa: E402
+from agents.jax_cache import configure_gpu_autotune, configure_gpu_memory  # noqa: E402
 
 configure_gpu_autotune()  # as train.py does; CRAZYFLOW_GPU_AUTOTUNE=on keeps XLA's autotuning
+configure_gpu_memory()
 import jax  # noqa: E402
 
 import agents.ppo_jax  # noqa: E402

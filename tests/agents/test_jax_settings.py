@@ -14,7 +14,8 @@ from agents.ppo_jax import compile_chain
 
 @pytest.fixture
 def clean_env(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> pytest.MonkeyPatch:
-    for name in ("XLA_FLAGS", jax_cache.AUTOTUNE_SWITCH, jax_cache.SWITCH, "JAX_COMPILATION_CACHE_DIR"):
+    for name in ("XLA_FLAGS", jax_cache.AUTOTUNE_SWITCH, jax_cache.SWITCH, "JAX_COMPILATION_CACHE_DIR",
+                 "XLA_PYTHON_CLIENT_PREALLOCATE"):  # fmt: skip
         monkeypatch.delenv(name, raising=False)
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
     return monkeypatch
@@ -38,6 +39,14 @@ def test_the_autotune_switch_keeps_xla_flags_untouched(clean_env: pytest.MonkeyP
     clean_env.setenv(jax_cache.AUTOTUNE_SWITCH, "on")
     assert not jax_cache.configure_gpu_autotune()
     assert "XLA_FLAGS" not in jax_cache.os.environ
+
+
+def test_gpu_memory_is_allocated_as_needed_unless_the_user_chose(clean_env: pytest.MonkeyPatch) -> None:
+    assert jax_cache.configure_gpu_memory()
+    assert jax_cache.os.environ["XLA_PYTHON_CLIENT_PREALLOCATE"] == "false"
+    clean_env.setenv("XLA_PYTHON_CLIENT_PREALLOCATE", "true")
+    assert not jax_cache.configure_gpu_memory()
+    assert jax_cache.os.environ["XLA_PYTHON_CLIENT_PREALLOCATE"] == "true"
 
 
 def test_compilation_cache_is_in_the_users_cache_dir_with_an_off_switch(

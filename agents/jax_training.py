@@ -87,7 +87,7 @@ class _Run:
         # import the plot's matplotlib in the background while the learner compiles: XLA releases the
         # GIL. The thread waits for `lowered` (the learner's first program traced): Python beside
         # the trace would only slow it down.
-        self._lowered = lowered
+        self._lowered, self._closing = lowered, False
         self._warmup = threading.Thread(target=self._warm_up_evaluation, args=(state,), daemon=True)
         self._warmup.start()
         self.tb = ScalarWriter(run_dir / "tb" / RUN_LOG)
@@ -95,6 +95,8 @@ class _Run:
     def _warm_up_evaluation(self, state: Any) -> None:  # noqa: ANN401
         s = self.settings
         self._lowered.wait()
+        if self._closing:  # closed before the first program was lowered (an error, or nothing to train)
+            return
         try:
             self._evaluator = make_device_evaluator(
                 self.rollout, self.spec.obs_keys, s.env.id, s.eval_episodes, s.seed + EVAL_SEED_OFFSET, s.env.kwargs
@@ -127,6 +129,7 @@ class _Run:
 
     def close(self) -> None:
         """Wait for the evaluation warm-up (no thread may be compiling when the process exits); close the log."""
+        self._closing = True
         self._lowered.set()
         self._warmup.join()
         self.tb.close()

@@ -366,7 +366,8 @@ def masked_step(cfg: EnvConfig, state: EnvState, default_sim: SimData, action: j
 def init_state(cfg: EnvConfig, sim: SimData, ranges: Ranges) -> EnvState:
     """Env state of a fresh sim before the first reset.
 
-    One program: its zeros built eagerly compiled one small program each (about 0.4 s on a GPU).
+    Jitted, so that it is one program: built eagerly, each of its zeros compiled a small program of
+    its own (about 0.4 s on a GPU).
     """
     w = sim.core.n_worlds
     return EnvState(

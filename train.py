@@ -27,8 +27,6 @@ from agents.config import JAX_AGENTS, TrainSettings, register_configs
 from agents.jax_cache import configure_compilation_cache, configure_gpu_autotune, configure_gpu_memory
 
 register_configs()
-# Hydra logs at INFO; JAX's backend probing ("Unable to initialize backend 'tpu'") is no news to a user.
-logging.getLogger("jax").setLevel(logging.WARNING)
 # The run folder's suffix: one per process, drawn once (6 hex digits; `runs.claim` catches the rare clash).
 _RUN_SUFFIX = secrets.token_hex(3)
 OmegaConf.register_new_resolver("run_suffix", lambda: _RUN_SUFFIX, replace=True)
@@ -53,6 +51,10 @@ def _train(settings: TrainSettings, run_dir: Path) -> dict:
         from agents.jax_training import train_jax as train
     else:
         from agents.training import train_sb3 as train
+    # Hydra logs at INFO; JAX's backend probing ("Unable to initialize backend 'tpu'") is no news to
+    # a user. Set after JAX's import: a level set before it also becomes XLA's C++ log level,
+    # overriding TF_CPP_MIN_LOG_LEVEL (`agents.jax_cache.configure_compilation_cache`).
+    logging.getLogger("jax").setLevel(logging.WARNING)
     interrupt.check(0)  # the imports take seconds
     return train(settings, run_dir)
 

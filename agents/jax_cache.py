@@ -41,12 +41,22 @@ def default_cache_dir() -> Path:
 
 
 def configure_compilation_cache() -> Path | None:
-    """Point JAX's persistent cache at `default_cache_dir()` unless the user chose otherwise; the directory used."""
+    """Point JAX's persistent cache at `default_cache_dir()` unless the user chose otherwise; the directory used.
+
+    With the cache on, XLA's C++ log is also kept to fatal messages (`TF_CPP_MIN_LOG_LEVEL=3`, unless
+    set): see the comment below.
+    """
     if os.environ.get(SWITCH, "").lower() in ("off", "0", "false"):
         return None
     os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(default_cache_dir()))
     # Every compile of a training run takes a second or more on a CPU; smaller ones are not worth a file.
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
+    # On CPUs whose LLVM tuning flags (+prefer-no-gather, +prefer-no-scatter) XLA's loader mistakes
+    # for missing instructions, every executable read from the cache logs two C++ ERROR lines of
+    # a few kilobytes about a possible SIGILL, then loads and runs (jax-ml/jax#38445,
+    # openxla/xla#44565). Entries are per host here (`host_key`), so the check is moot: XLA's C++
+    # log shows fatal messages only, unless the user set TF_CPP_MIN_LOG_LEVEL. Errors still raise.
+    os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
     return Path(os.environ["JAX_COMPILATION_CACHE_DIR"])
 
 

@@ -15,7 +15,7 @@ from agents.ppo_jax import compile_chain
 @pytest.fixture
 def clean_env(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> pytest.MonkeyPatch:
     for name in ("XLA_FLAGS", jax_cache.AUTOTUNE_SWITCH, jax_cache.SWITCH, "JAX_COMPILATION_CACHE_DIR",
-                 "XLA_PYTHON_CLIENT_PREALLOCATE"):  # fmt: skip
+                 "XLA_PYTHON_CLIENT_PREALLOCATE", "TF_CPP_MIN_LOG_LEVEL"):  # fmt: skip
         monkeypatch.delenv(name, raising=False)
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
     return monkeypatch
@@ -54,10 +54,17 @@ def test_compilation_cache_is_in_the_users_cache_dir_with_an_off_switch(
 ) -> None:
     got = jax_cache.configure_compilation_cache()
     assert got == tmp_path / "crazyflow_envs" / "jax" / jax_cache.host_key()
+    assert jax_cache.os.environ["TF_CPP_MIN_LOG_LEVEL"] == "3"  # the cache's loads log no spurious errors
     clean_env.delenv("JAX_COMPILATION_CACHE_DIR")
+    clean_env.setenv("TF_CPP_MIN_LOG_LEVEL", "0")  # a user's choice wins
+    jax_cache.configure_compilation_cache()
+    assert jax_cache.os.environ["TF_CPP_MIN_LOG_LEVEL"] == "0"
+    clean_env.delenv("JAX_COMPILATION_CACHE_DIR")
+    clean_env.delenv("TF_CPP_MIN_LOG_LEVEL")
     clean_env.setenv(jax_cache.SWITCH, "off")
     assert jax_cache.configure_compilation_cache() is None
     assert "JAX_COMPILATION_CACHE_DIR" not in jax_cache.os.environ
+    assert "TF_CPP_MIN_LOG_LEVEL" not in jax_cache.os.environ
 
 
 def _first(x: jax.Array, k: float) -> tuple:

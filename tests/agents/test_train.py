@@ -97,6 +97,7 @@ def _train(tmp_path, *overrides, agent=TINY_PPO):
            "env.num_envs=16", *agent, "eval_episodes=8", "eval_every=256", "checkpoint_every=256",
            *overrides]  # fmt: skip
     env = dict(os.environ, PYTHONPATH=str(ROOT))
+    env.pop("TF_CPP_MIN_LOG_LEVEL", None)  # set by JAX's import in this process; a user's shell has none
     return subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600, cwd=ROOT)
 
 
@@ -118,6 +119,8 @@ def test_tiny_training_run_end_to_end_then_resume(tmp_path):
     first_evaluations = json.loads((run1 / "evaluations.json").read_text())
     proc = _train(tmp_path / "unused", "agent.total_timesteps=1024", f"resume={run1}")
     assert proc.returncode == 0, proc.stderr[-2000:]
+    # Its programs come from the compilation cache, and the console shows no loader noise about them.
+    assert "cpu_aot_loader" not in proc.stderr, proc.stderr[-2000:]
     assert not (tmp_path / "unused").exists()
     run2 = run1
     resumed = json.loads((run2 / "summary.json").read_text())

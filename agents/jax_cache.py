@@ -2,8 +2,9 @@
 
 Set before JAX is imported, through JAX's own environment variables, so a user's setting wins:
 `JAX_COMPILATION_CACHE_DIR` picks another cache directory and `CRAZYFLOW_JAX_CACHE=off` turns the
-cache off; `XLA_FLAGS` with its own `--xla_gpu_autotune_level` (or `CRAZYFLOW_GPU_AUTOTUNE=on`)
-keeps XLA's autotuning; `XLA_PYTHON_CLIENT_PREALLOCATE=true` keeps JAX's preallocation.
+cache off (and with it the quieter C++ log, `TF_CPP_MIN_LOG_LEVEL=3`, that the cache's loads need);
+`XLA_FLAGS` with its own `--xla_gpu_autotune_level` (or `CRAZYFLOW_GPU_AUTOTUNE=on`) keeps XLA's
+autotuning; `XLA_PYTHON_CLIENT_PREALLOCATE=true` keeps JAX's preallocation.
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@
     python benchmarks/stack_sampler.py show OUT.json [--bucket 0.25] [--thread main]
 
 `record` runs the script as `__main__` in this process (Hydra and all) and writes the samples:
-[seconds from start, thread ("main" or its id), stack as "dir/file:line:function", innermost last].
+[seconds from start, thread ("main" or its id), stack as "path:line:function", innermost last].
 `show` prints, per thread and time bucket, the most common pair (innermost frame of this project,
 innermost frame): a timeline of what each thread did, e.g. the BENCHMARKS.md "Fifteenth session"
 breakdown. A thread holding the GIL in a long C call is sampled less often: read the buckets'
@@ -21,8 +21,18 @@ import sys
 import threading
 import time
 import traceback
+from pathlib import Path
 
-OURS = ("sim/", "crazyflow_envs/", "agents/", "tasks/", "swarm/", "control/", "sysid/", "main/train.py")
+ROOT = Path(__file__).resolve().parents[1]
+#: Frames of this project: paths relative to the repository root start with one of these.
+OURS = ("sim/", "crazyflow_envs/", "agents/", "train.py")
+
+
+def _where(frame: traceback.FrameSummary) -> str:
+    """ "path:line:function", the path relative to the repository root (else its last two parts)."""
+    path = Path(frame.filename)
+    name = path.relative_to(ROOT).as_posix() if path.is_relative_to(ROOT) else "/".join(path.parts[-2:])
+    return f"{name}:{frame.lineno}:{frame.name}"
 
 
 def record(out_path: str, argv: list[str]) -> None:
@@ -35,10 +45,7 @@ def record(out_path: str, argv: list[str]) -> None:
             t = round(time.perf_counter() - t0, 3)
             for tid, frame in sys._current_frames().items():
                 if tid != me:
-                    stack = [
-                        "/".join(f.filename.split("/")[-2:]) + f":{f.lineno}:{f.name}"
-                        for f in traceback.extract_stack(frame)
-                    ]
+                    stack = [_where(f) for f in traceback.extract_stack(frame)]
                     samples.append((t, "main" if tid == main_id else str(tid), stack[-40:]))
             done.wait(0.005)
 

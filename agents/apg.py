@@ -160,10 +160,17 @@ class APG:
         """(iteration, evaluation rollout) as the trainer runs them: the jitted iteration, the policy's own rollout.
 
         `on_lowered` is called at once: the evaluation's rollout is a program of its own, which
-        may compile beside the iteration's.
+        may compile beside the iteration's. `iteration.compile(state, default_sim)` compiles it
+        ahead of its first call, from arrays or from their `jax.ShapeDtypeStruct`s (with shardings).
         """
         on_lowered()
-        return jax.jit(self.iteration), policy_rollout(self._spec(), self.actor_params, self.env_cfg)
+        jitted = jax.jit(self.iteration)
+
+        def iteration(state: APGState, default_sim: SimData) -> tuple[APGState, dict[str, jax.Array]]:
+            return jitted(state, default_sim)
+
+        iteration.compile = lambda state, default_sim: jitted.trace(state, default_sim).lower().compile()
+        return iteration, policy_rollout(self._spec(), self.actor_params, self.env_cfg)
 
     def actor_params(self, state: APGState) -> tuple[Any, RunningStats]:
         """(actor parameters, observation statistics) for the deterministic policy."""

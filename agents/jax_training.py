@@ -13,6 +13,7 @@ import dataclasses
 import json
 import threading
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -55,6 +56,13 @@ def learner_config(settings: TrainSettings) -> PPOConfig | APGConfig:
 
 def make_learner(settings: TrainSettings) -> tuple[Any, Any]:  # noqa: ANN401
     """(learner, reset training env) for `settings`; the env is seeded with `settings.seed`."""
+    learner, env = _build_learner(settings)
+    env.reset(seed=settings.seed)
+    return learner, env
+
+
+def _build_learner(settings: TrainSettings) -> tuple[Any, Any]:  # noqa: ANN401
+    """(learner, training env) for `settings`, the env not reset yet."""
     if settings.env.name == "swarm":
         raise ValueError("the JAX agents train single-drone envs; env=swarm is not supported")
     if "autoreset_mode" in settings.env.kwargs:
@@ -62,7 +70,6 @@ def make_learner(settings: TrainSettings) -> tuple[Any, Any]:  # noqa: ANN401
     cfg = learner_config(settings)
     env = gymnasium.make_vec(settings.env.id, num_envs=settings.env.num_envs, autoreset_mode="SameStep",
                              **settings.env.kwargs).unwrapped  # fmt: skip
-    env.reset(seed=settings.seed)
     keys = tuple(env.single_observation_space.spaces)  # Dict keeps its keys sorted, as flatten_obs expects
     make = make_ppo if settings.agent.name == "ppo_jax" else make_apg
     return make(cfg, env.cfg, keys, env.num_envs), env
@@ -73,13 +80,13 @@ class _Run:
 
     def __init__(
         self, settings: TrainSettings, run_dir: Path, learner: Any, obs_dim: int, state: Any,  # noqa: ANN401
-        history: list[dict[str, Any]], rollout: Rollout, lowered: threading.Event,
+        history: list[dict[str, Any]], rollout: Rollout, lowered: threading.Event, t0: float,
     ) -> None:  # fmt: skip
         self.settings, self.run_dir, self.learner, self.rollout = settings, run_dir, learner, rollout
         self.spec = learner.spec(obs_dim)
         self.history = list(history)  # a resumed run continues its evaluation history
         self._wall_offset = history[-1]["wall_s"] if history else 0.0
-        self.t0 = time.perf_counter()
+        self.t0 = t0  # the env built: its reset, the learner's init and the first compile count from here
         self.eval_s = 0.0  # time spent evaluating, waiting for the warm-up included
         self._evaluator: Any = None
         self._warmup_error: Exception | None = None
@@ -186,13 +193,38 @@ def _loop(
     return steps, state, first_iter_s, train_s
 
 
+def _compile_ahead(iteration: Any, learner: Any, key: jax.Array, env: Any) -> Future | None:  # noqa: ANN401
+    """Compile the first iteration in a thread, from the shapes of the state that the reset and the init give.
+
+    The reset and the init then compile and run beside the iteration's compile instead of before
+    it (on a GPU about 2 s of a first run, BENCHMARKS.md "Sixteenth session"). None for an env on
+    several devices, whose state's placement is XLA's to choose: its iteration compiles at its first call.
+    """
+    if len(env.sim.devices) != 1:
+        return None
+    placed = jax.sharding.SingleDeviceSharding(env.sim.devices[0])
+    shapes = jax.eval_shape(learner.init, key, env.state_shape)
+    state = jax.tree.map(
+        lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=placed, weak_type=x.weak_type), shapes
+    )
+    pool = ThreadPoolExecutor(1)
+    future = pool.submit(iteration.compile, state, env.sim.default_data)
+    pool.shutdown(wait=False)
+    return future
+
+
 def train_jax(settings: TrainSettings, run_dir: Path) -> dict[str, Any]:
     """Train `agent=ppo_jax` or `agent=apg`, evaluating and checkpointing; returns the summary (also summary.json)."""
     run_dir = Path(run_dir)
     resume_ckpt, previous = resume_point(settings.resume) if settings.resume else (None, None)  # before any compile
-    learner, env = make_learner(settings)
+    learner, env = _build_learner(settings)
+    t0 = time.perf_counter()
     interrupt.check(0)
-    state = jax.jit(learner.init)(jax.random.key(settings.seed), env.state)
+    key, lowered = jax.random.key(settings.seed), threading.Event()
+    iteration, rollout = learner.programs(on_lowered=lowered.set)
+    ahead = _compile_ahead(iteration, learner, key, env)
+    env.reset(seed=settings.seed)
+    state = jax.jit(learner.init)(key, env.state)
     steps, history = 0, []
     if resume_ckpt is not None:
         # The whole learner state, envs included: the run continues as if it had never stopped.
@@ -202,9 +234,9 @@ def train_jax(settings: TrainSettings, run_dir: Path) -> dict[str, Any]:
     if previous is not None and (previous / "evaluations.json").exists():
         history = [h for h in json.loads((previous / "evaluations.json").read_text()) if h["env_steps"] <= steps]
     obs_dim = int(sum(s.shape[0] for s in env.single_observation_space.spaces.values()))
-    lowered = threading.Event()
-    iteration, rollout = learner.programs(on_lowered=lowered.set)
-    run = _Run(settings, run_dir, learner, obs_dim, state, history, rollout, lowered)
+    if ahead is not None:
+        ahead.result()
+    run = _Run(settings, run_dir, learner, obs_dim, state, history, rollout, lowered, t0)
     default_sim = env.sim.default_data
     per_iter, start_steps = learner.steps_per_iteration, steps
     bar = Progress(settings.agent.total_timesteps, steps, settings.agent.name)

@@ -249,17 +249,24 @@ class PPO:
         (`agents.device_eval`) runs the training's compiled rollout instead of compiling the env
         step a second time. `on_lowered` is called once, when the first call has traced the
         rollout and XLA starts compiling it: work started then runs beside the compile.
+        `iteration.compile(state, default_sim)` compiles it ahead of its first call, from arrays
+        or from their `jax.ShapeDtypeStruct`s (with shardings).
         """
         rollout, update = jax.jit(self.rollout), jax.jit(self.update)
         learn, deterministic = np.bool_(True), np.bool_(False)
         compiled = False
 
-        def iteration(state: PPOState, default_sim: SimData) -> tuple[PPOState, dict[str, jax.Array]]:
+        def compile_iteration(state: Any, default_sim: Any) -> None:  # noqa: ANN401
             nonlocal compiled
+            compile_chain(rollout, update, state, default_sim, learn, on_lowered=on_lowered)
+            compiled = True
+
+        def iteration(state: PPOState, default_sim: SimData) -> tuple[PPOState, dict[str, jax.Array]]:
             if not compiled:
-                compile_chain(rollout, update, state, default_sim, learn, on_lowered=on_lowered)
-                compiled = True
+                compile_iteration(state, default_sim)
             return update(*rollout(state, default_sim, learn))
+
+        iteration.compile = compile_iteration
 
         def evaluation(state: PPOState, env_state: core.EnvState, obs: jax.Array, default_sim: SimData) -> tuple:
             # Reward scaling's running return: unused here, shaped and placed like these envs' arrays
@@ -277,7 +284,7 @@ class PPO:
 
 
 def compile_chain(first: Any, second: Any, *args: Any, on_lowered: Callable[[], None] = lambda: None) -> None:  # noqa: ANN401
-    """Compile the jitted `first` for `args` and the jitted `second` for `first`'s outputs, both at once.
+    """Compile the jitted `first` for `args` (arrays or shapes) and the jitted `second` for its outputs, both at once.
 
     XLA's compiler releases the GIL, so `second` compiles in a thread beside `first` instead of
     after its first call; both executables land in jit's caches, and `second(*first(*args))`
@@ -286,7 +293,8 @@ def compile_chain(first: Any, second: Any, *args: Any, on_lowered: Callable[[], 
     """
     lowered = first.trace(*args).lower()
     on_lowered()
-    devices = {d for x in jax.tree.leaves(args) if isinstance(x, jax.Array) for d in x.devices()}
+    shardings = [x.sharding for x in jax.tree.leaves(args) if getattr(x, "sharding", None) is not None]
+    devices = {d for sharding in shardings for d in sharding.device_set}
     if len(devices) != 1:  # outputs laid out by XLA's sharding propagation: compiled on first call instead
         lowered.compile()
         return

@@ -1,4 +1,4 @@
-"""train.py's JAX settings (`agents.jax_cache`) and the PPO trainer's concurrent compile (`compile_chain`)."""
+"""train.py's JAX settings (`agents.jax_cache`) and the JAX trainers' concurrent compiles."""
 
 from __future__ import annotations
 
@@ -93,3 +93,39 @@ def test_compile_chain_compiles_each_program_once(caplog: pytest.LogCaptureFixtu
     finally:
         jax.config.update("jax_log_compiles", False)
     assert float(out) == pytest.approx(float(jnp.mean(jnp.sin(x) * 2.0) + x.sum()))
+
+
+@pytest.mark.parametrize("agent", ["ppo_jax", "apg"])
+def test_first_iteration_compiled_ahead_from_shapes_compiles_nothing_more(
+    caplog: pytest.LogCaptureFixture, agent: str
+) -> None:
+    """train_jax compiles the first iteration from the state's shapes while the env resets: once, not twice."""
+    from agents.config import AgentSettings, EnvSettings, TrainSettings
+    from agents.jax_training import _build_learner, _compile_ahead
+
+    kwargs = {"horizon": 4} if agent == "apg" else {"n_steps": 4, "n_epochs": 1, "n_minibatches": 1}
+    settings = TrainSettings(env=EnvSettings(num_envs=4), agent=AgentSettings(name=agent, net_arch=[8], kwargs=kwargs))
+    learner, env = _build_learner(settings)
+    key = jax.random.key(3)
+    iteration, _ = learner.programs()
+
+    def compiled() -> list[str]:
+        msgs = (r.getMessage() for r in caplog.records)
+        return sorted(m.split()[4] for m in msgs if m.startswith("Finished XLA compilation"))
+
+    jax.config.update("jax_log_compiles", True)
+    try:
+        with caplog.at_level("WARNING"):
+            ahead = _compile_ahead(iteration, learner, key, env)
+            env.reset(seed=3)
+            state = jax.jit(learner.init)(key, env.state)
+            ahead.result()
+            before = compiled()
+            new_state, metrics = iteration(state, env.sim.default_data)
+            jax.block_until_ready(metrics)
+            assert compiled() == before  # the iteration compiled ahead is the one that runs
+    finally:
+        jax.config.update("jax_log_compiles", False)
+        env.close()
+    assert any("iteration" in name or "rollout" in name for name in before)
+    assert bool(jnp.isfinite(metrics["mean_reward"]))

@@ -316,11 +316,11 @@ class DroneVecEnv(gymnasium.vector.VectorEnv):
         """The current env state pytree (for functional use); assign one of this env's to continue from it."""
         return self._driver.state
 
+    @state.setter
+    def state(self, value: core.EnvState) -> None:
+        self._driver.assign(value)
+
     @property
     def state_shape(self) -> core.EnvState:
         """`state`'s shapes and dtypes (`jax.ShapeDtypeStruct`s), known before the first reset (for compiling ahead)."""
         return jax.eval_shape(lambda data, ranges: core.init_state(self.cfg, data, ranges), self.sim.data, self._ranges)
-
-    @state.setter
-    def state(self, value: core.EnvState) -> None:
-        self._driver.assign(value)

@@ -189,3 +189,16 @@ def test_autoreset_samples_fresh_episodes_in_exactly_the_reset_worlds(n_reset):
     np.testing.assert_allclose(np.linalg.norm(quat, axis=-1), 1.0, atol=1e-6)
     cos_tilt = 1 - 2 * (quat[:, 0] ** 2 + quat[:, 1] ** 2)  # z of the body z axis
     assert np.all(cos_tilt >= np.cos(0.2) - 1e-6)
+
+
+@pytest.mark.parametrize("env_id", ["DroneReachPos-v0", "DroneLanding-v0"])
+def test_state_shape_before_reset_is_the_reset_state_shape(env_id):
+    """What a trainer compiles ahead from (agents.jax_training) is exactly the state the reset gives."""
+    env = gymnasium.make_vec(env_id, num_envs=3).unwrapped
+    ahead = env.state_shape
+    env.reset(seed=0)
+    after = jax.eval_shape(lambda s: s, env.state)
+    assert jax.tree.structure(ahead) == jax.tree.structure(after)
+    for a, b in zip(jax.tree.leaves(ahead), jax.tree.leaves(after), strict=True):
+        assert (a.shape, a.dtype, a.weak_type) == (b.shape, b.dtype, b.weak_type)
+    env.close()

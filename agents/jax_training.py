@@ -197,8 +197,9 @@ def _compile_ahead(iteration: Any, learner: Any, key: jax.Array, env: Any) -> Fu
     """Compile the first iteration in a thread, from the shapes of the state that the reset and the init give.
 
     The reset and the init then compile and run beside the iteration's compile instead of before
-    it (on a GPU about 2 s of a first run, BENCHMARKS.md "Sixteenth session"). None for an env on
-    several devices, whose state's placement is XLA's to choose: its iteration compiles at its first call.
+    it (on an H200 their compiles took 2.2 s of a 13.4 s first run, BENCHMARKS.md "Fifteenth
+    session"). None for an env on several devices, whose state's placement is XLA's to choose:
+    its iteration compiles at its first call.
     """
     if len(env.sim.devices) != 1:
         return None

@@ -30,24 +30,21 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
-from benchmarks.timing import emit  # noqa: E402
+from benchmarks.timing import emit, timed_trials  # noqa: E402
 
 
-def _time(fn: Callable[[], object], min_s: float = 1.0, trials: int = 5) -> float:
-    """Median ms per call of `fn` (its result blocked on) over `trials` timed batches."""
+def _ms_per_call(fn: Callable[[], object]) -> float:
+    """Median ms per call of `fn` (its result blocked on), after a warm-up call that compiles it."""
     jax.block_until_ready(fn())
     t0 = time.perf_counter()
-    jax.block_until_ready(fn())
-    per = max(time.perf_counter() - t0, 1e-6)
-    calls = max(1, int(min_s / trials / per))
-    out = []
-    for _ in range(trials):
-        t0 = time.perf_counter()
-        for _ in range(calls):
-            res = fn()
-        jax.block_until_ready(res)
-        out.append((time.perf_counter() - t0) / calls * 1e3)
-    return float(np.median(out))
+    out = {"last": fn()}
+    jax.block_until_ready(out["last"])
+    est = time.perf_counter() - t0
+
+    def call() -> None:
+        out["last"] = fn()
+
+    return timed_trials(call, lambda: jax.block_until_ready(out["last"]), 1, est)["per_call_ms_median"]
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -109,7 +106,7 @@ def main(argv: list[str] | None = None) -> None:
                 res = run()
             jax.block_until_ready(res)
     for name, fn in parts.items():
-        ms = _time(fn)
+        ms = _ms_per_call(fn)
         rec = {"bench": "env_step_parts", "env_id": args.env, "num_envs": n, "part": name, "ms_median": ms}
         rec |= {"env_steps_per_s": n / ms * 1e3, "n_substeps": base.n_substeps, "step_kernel": args.step_kernel}
         emit(rec | {"device": str(dev)})

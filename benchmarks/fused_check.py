@@ -95,6 +95,15 @@ def first_compile(dynamics: str, control: str, integrator: str) -> dict:
             "kernel": sim.step_kernel, "first_step10_s": times[0], "second_step10_s": times[1]}  # fmt: skip
 
 
+def built_in_configs() -> list[tuple[str, str, str]]:
+    """(dynamics, control, integrator) of every built-in fused kernel: each model's controls on euler, two on rk4."""
+    from sim.models import dynamics_model
+
+    models = ("first_principles", "so_rpy", "so_rpy_rotor", "so_rpy_rotor_drag")
+    configs = [(dyn, c.value, "euler") for dyn in models for c in dynamics_model(dyn).controls()]
+    return configs + [("first_principles", "attitude", "rk4"), ("first_principles", "state", "rk4")]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("mode", choices=("compare", "throughput", "compile"))
@@ -112,11 +121,7 @@ def main() -> None:
                    ("first_principles", "state", "euler"), ("first_principles", "attitude", "rk4")]  # fmt: skip
         run = throughput
     else:
-        from sim.models import dynamics_model
-
-        models = ("first_principles", "so_rpy", "so_rpy_rotor", "so_rpy_rotor_drag")
-        configs = [(dyn, c.value, "euler") for dyn in models for c in dynamics_model(dyn).controls()]
-        configs += [("first_principles", "attitude", "rk4"), ("first_principles", "state", "rk4")]
+        configs = built_in_configs()
         run = first_compile
     for config in configs:
         print(json.dumps(run(*config)), flush=True)

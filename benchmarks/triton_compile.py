@@ -99,9 +99,9 @@ def _passes(stderr: str, top: int) -> list[tuple[str, float]]:
 
 
 def main(argv: list[str] | None = None) -> None:
+    from benchmarks.fused_check import built_in_configs
     from benchmarks.timing import emit
     from sim.fused import NUM_WARPS
-    from sim.models import dynamics_model
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--config", nargs="*", help="DYNAMICS:CONTROL:INTEGRATOR (default: every built-in one)")
@@ -110,11 +110,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--triton-python", default=sys.executable, help="an interpreter with `triton` installed")
     args = parser.parse_args(argv)
 
-    models = ("first_principles", "so_rpy", "so_rpy_rotor", "so_rpy_rotor_drag")
-    configs = [(m, c.value, "euler") for m in models for c in dynamics_model(m).controls()]
-    configs += [("first_principles", "attitude", "rk4"), ("first_principles", "state", "rk4")]
-    if args.config:
-        configs = [tuple(c.split(":")) for c in args.config]
+    configs = [tuple(c.split(":")) for c in args.config] if args.config else built_in_configs()
     with tempfile.TemporaryDirectory() as tmp:
         for dynamics, control, integrator in configs:
             path = os.path.join(tmp, "kernel.ttir")

@@ -193,7 +193,7 @@ def _loop(
     return steps, state, first_iter_s, train_s
 
 
-def _compile_ahead(iteration: Any, learner: Any, key: jax.Array, env: Any) -> Future | None:  # noqa: ANN401
+def _compile_ahead(iteration: Any, init: Any, key: jax.Array, env: Any) -> Future | None:  # noqa: ANN401
     """Compile the first iteration in a thread, from the shapes of the state that the reset and the init give.
 
     The reset and the init then compile and run beside the iteration's compile instead of before
@@ -204,7 +204,7 @@ def _compile_ahead(iteration: Any, learner: Any, key: jax.Array, env: Any) -> Fu
     if len(env.sim.devices) != 1:
         return None
     placed = jax.sharding.SingleDeviceSharding(env.sim.devices[0])
-    shapes = jax.eval_shape(learner.init, key, env.state_shape)
+    shapes = init.eval_shape(key, env.state_shape)  # the jitted init: traced once, for this and its call
     state = jax.tree.map(
         lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=placed, weak_type=x.weak_type), shapes
     )
@@ -223,9 +223,10 @@ def train_jax(settings: TrainSettings, run_dir: Path) -> dict[str, Any]:
     interrupt.check(0)
     key, lowered = jax.random.key(settings.seed), threading.Event()
     iteration, rollout = learner.programs(on_lowered=lowered.set)
-    ahead = _compile_ahead(iteration, learner, key, env)
+    init = jax.jit(learner.init)
+    ahead = _compile_ahead(iteration, init, key, env)
     env.reset(seed=settings.seed)
-    state = jax.jit(learner.init)(key, env.state)
+    state = init(key, env.state)
     steps, history = 0, []
     if resume_ckpt is not None:
         # The whole learner state, envs included: the run continues as if it had never stopped.

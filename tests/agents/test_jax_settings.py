@@ -116,9 +116,10 @@ def test_first_iteration_compiled_ahead_from_shapes_compiles_nothing_more(
     jax.config.update("jax_log_compiles", True)
     try:
         with caplog.at_level("WARNING"):
-            ahead = _compile_ahead(iteration, learner, key, env)
+            init = jax.jit(learner.init)
+            ahead = _compile_ahead(iteration, init, key, env)
             env.reset(seed=3)
-            state = jax.jit(learner.init)(key, env.state)
+            state = init(key, env.state)
             ahead.result()
             before = compiled()
             new_state, metrics = iteration(state, env.sim.default_data)
